@@ -1,0 +1,43 @@
+# Two front doors: `make demo` (set up + run the main job) and `make test` (set up + run the tests).
+# Each creates .venv if missing. torch is installed first, pinned to the CPU build on this disk,
+# so that no dependency resolution pulls a multi-gigabyte CUDA build.
+PY      ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+TORCH   ?= torch==2.13.0
+STAMP   := $(VENV)/.installed
+
+.PHONY: setup demo test test-fast lint bench clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/pip install --quiet "$(TORCH)"
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	mkdir -p figures
+	$(BIN)/bee-sitl render --tunnel basic --pose -3,0.4,-1.5,0 --velocity 1.5,0.3,0 \
+		--out figures/frame.npz --png figures/frame.png
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+# Skip the long end-to-end tests locally (CI runs everything).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/camera.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

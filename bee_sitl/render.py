@@ -1,0 +1,84 @@
+"""`bee-sitl render`: one camera frame from a given pose and velocity, as arrays and a picture."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+import tunnels
+from tunnels import Tunnel
+
+from .camera import CameraConfig, FlowCamera, Frame, yaw_matrix
+
+
+def parse_numbers(text: str, count: int, option: str, meaning: str) -> np.ndarray:
+    """'1,2,3' -> array; one clear line on anything else."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise ValueError(
+            f"{option} {text!r}: expected {meaning} ({count} numbers, comma-separated)")
+    return np.array(values)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'80x60' -> (80, 60) as width, height."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 80x60") from None
+    if w < 2 or h < 2:
+        raise ValueError(f"--size {text!r}: need at least 2x2 pixels")
+    return w, h
+
+
+def render_frame(tunnel: Tunnel, camera: FlowCamera, pose: np.ndarray,
+                 velocity: np.ndarray) -> Frame:
+    """pose = x, y, z (NED, m), yaw (degrees); level attitude; velocity NED m/s."""
+    return camera.render(tunnel, pose[:3], yaw_matrix(math.radians(pose[3])), velocity)
+
+
+def write_npz(path: str | Path, frame: Frame, camera: FlowCamera, pose: np.ndarray,
+              velocity: np.ndarray, tunnel: Tunnel) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(
+        path, depth=frame.depth, flow=frame.flow, obs=frame.obs, range=frame.range,
+        hit=frame.hit, pose=pose, velocity=velocity, focal_px=camera.f,
+        fov_deg=camera.config.fov_deg, tunnel=tunnel.name,
+    )
+    return path
+
+
+def write_png(path: str | Path, frame: Frame, camera: FlowCamera, pose: np.ndarray,
+              velocity: np.ndarray, tunnel: Tunnel) -> Path:
+    from . import plots
+
+    fig, (top, flow) = plots.plt.subplots(1, 2, figsize=(13, 4.2),
+                                          gridspec_kw={"width_ratios": [1.6, 1]})
+    plots.draw_tunnel(top, tunnel)
+    plots.draw_camera(top, pose[:3], math.radians(pose[3]), camera.config.fov_deg)
+    top.annotate("", xy=(pose[0] + velocity[0], pose[1] + velocity[1]), xytext=(pose[0], pose[1]),
+                 arrowprops={"arrowstyle": "->", "color": "tab:red"})
+    plots.draw_flow(flow, frame.flow, camera.f)
+    fig.suptitle(f"pose x={pose[0]:g} y={pose[1]:g} z={pose[2]:g} m, yaw {pose[3]:g}°; "
+                 f"velocity {velocity[0]:g}, {velocity[1]:g}, {velocity[2]:g} m/s")
+    return plots.save(fig, path)
+
+
+def run(tunnel: str, pose: str, velocity: str, size: str, out: str, png: str | None,
+        log_magnitude: bool = False) -> str:
+    t = tunnels.load(tunnel)
+    p = parse_numbers(pose, 4, "--pose", "X,Y,Z,YAW in metres (NED, z down) and degrees")
+    v = parse_numbers(velocity, 3, "--velocity", "VX,VY,VZ in m/s (NED)")
+    w, h = parse_size(size)
+    cam = FlowCamera(CameraConfig(width=w, height=h, log_magnitude=log_magnitude))
+    frame = render_frame(t, cam, p, v)
+    paths = [write_npz(out, frame, cam, p, v, t)]
+    if png:
+        paths.append(write_png(png, frame, cam, p, v, t))
+    return "wrote " + ", ".join(str(x) for x in paths)
