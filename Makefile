@@ -38,6 +38,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/camera.py
+	$(BIN)/python benchmarks/airframe.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

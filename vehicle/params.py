@@ -1,0 +1,131 @@
+"""Flight-controller parameters: read ArduPilot ``.parm`` files and convert them to SI.
+
+The parameter *values* are data (``vehicle/params/quad450.parm``). This module holds what
+code needs to use them: for every known name its ArduPilot unit, the factor that turns it
+into SI, and the JSBSim property of the flight-control system that receives the SI value
+(``None`` for parameters the Python supervisor uses itself). Keeping ArduPilot's names and
+units at the boundary means a ground station, or an ArduCopter ``.parm`` file, means the same
+thing here as on a real autopilot; converting once here means the controller only sees SI.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+PARAMS_DIR = Path(__file__).resolve().parent / "params"
+DEFAULT_PARAM_FILE = PARAMS_DIR / "quad450.parm"
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSpec:
+    """How one parameter is interpreted: unit as written, factor to SI, FCS property."""
+
+    unit: str
+    to_si: float
+    prop: str | None
+    live: bool = True  # False: only read when the vehicle is built
+
+
+_CDEG = math.pi / 18000.0  # centidegrees -> rad
+_AP = "ap/param/"
+
+SPECS: dict[str, ParamSpec] = {
+    "SIM_RATE_HZ": ParamSpec("Hz", 1.0, None, live=False),
+    "BEE_CTRL_PERIOD": ParamSpec("s", 1.0, None, live=False),
+    "PSC_VELXY_P": ParamSpec("1/s", 1.0, _AP + "psc_velxy_p"),
+    "PSC_VELXY_I": ParamSpec("1/s^2", 1.0, _AP + "psc_velxy_i"),
+    "PSC_VELXY_IMAX": ParamSpec("cm/s^2", 0.01, _AP + "psc_velxy_imax"),
+    "ANGLE_MAX": ParamSpec("cdeg", _CDEG, _AP + "angle_max"),
+    "PSC_POSZ_P": ParamSpec("1/s", 1.0, _AP + "psc_posz_p"),
+    "PSC_VELZ_P": ParamSpec("1/s", 1.0, _AP + "psc_velz_p"),
+    # ArduPilot's accel-z PID takes cm/s^2 and its output is scaled by 1/1000 to throttle.
+    "PSC_ACCZ_P": ParamSpec("throttle/(1000 cm/s^2)", 0.1, _AP + "psc_accz_p"),
+    "PSC_ACCZ_I": ParamSpec("throttle/(1000 cm/s)", 0.1, _AP + "psc_accz_i"),
+    "PSC_ACCZ_IMAX": ParamSpec("throttle x 1000", 0.001, _AP + "psc_accz_imax"),
+    "WPNAV_SPEED_UP": ParamSpec("cm/s", 0.01, _AP + "wpnav_speed_up"),
+    "WPNAV_SPEED_DN": ParamSpec("cm/s", 0.01, _AP + "wpnav_speed_dn"),
+    "LAND_SPEED": ParamSpec("cm/s", 0.01, None),
+    "MOT_THST_HOVER": ParamSpec("throttle", 1.0, _AP + "mot_thst_hover"),
+    "MOT_SPIN_ARM": ParamSpec("throttle", 1.0, _AP + "mot_spin_arm"),
+    "MOT_SPIN_MIN": ParamSpec("throttle", 1.0, _AP + "mot_spin_min"),
+    "ATC_ANG_RLL_P": ParamSpec("1/s", 1.0, _AP + "atc_ang_rll_p"),
+    "ATC_ANG_PIT_P": ParamSpec("1/s", 1.0, _AP + "atc_ang_pit_p"),
+    "ATC_ANG_YAW_P": ParamSpec("1/s", 1.0, _AP + "atc_ang_yaw_p"),
+    "ATC_SLEW_YAW": ParamSpec("cdeg/s", _CDEG, _AP + "atc_slew_yaw"),
+    "ATC_RAT_RLL_P": ParamSpec("1/(rad/s)", 1.0, _AP + "atc_rat_rll_p"),
+    "ATC_RAT_RLL_I": ParamSpec("1/rad", 1.0, _AP + "atc_rat_rll_i"),
+    "ATC_RAT_RLL_D": ParamSpec("1/(rad/s^2)", 1.0, _AP + "atc_rat_rll_d"),
+    "ATC_RAT_PIT_P": ParamSpec("1/(rad/s)", 1.0, _AP + "atc_rat_pit_p"),
+    "ATC_RAT_PIT_I": ParamSpec("1/rad", 1.0, _AP + "atc_rat_pit_i"),
+    "ATC_RAT_PIT_D": ParamSpec("1/(rad/s^2)", 1.0, _AP + "atc_rat_pit_d"),
+    "ATC_RAT_YAW_P": ParamSpec("1/(rad/s)", 1.0, _AP + "atc_rat_yaw_p"),
+    "ATC_RAT_YAW_I": ParamSpec("1/rad", 1.0, _AP + "atc_rat_yaw_i"),
+    "ATC_RAT_YAW_D": ParamSpec("1/(rad/s^2)", 1.0, _AP + "atc_rat_yaw_d"),
+    "DISARM_DELAY": ParamSpec("s", 1.0, None),
+    "FS_CRASH_CHECK": ParamSpec("bool", 1.0, None),
+    "BEE_LAND_DET_S": ParamSpec("s", 1.0, None),
+    "BEE_TKOFF_TOL": ParamSpec("m", 1.0, None),
+}
+
+
+def parse_parm(text: str, source: str = "<string>") -> dict[str, float]:
+    """Parse ArduPilot ``.parm`` text: ``NAME VALUE`` or ``NAME,VALUE`` per line, ``#`` comments.
+
+    Unknown names are an error rather than ignored: a misspelt gain would otherwise silently
+    leave the default in place.
+    """
+    values: dict[str, float] = {}
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        fields = line.replace(",", " ").split()
+        if len(fields) != 2:
+            raise ValueError(f"{source}:{lineno}: expected 'NAME VALUE', got {raw.strip()!r}")
+        name, value = fields[0].upper(), fields[1]
+        if name not in SPECS:
+            raise ValueError(f"{source}:{lineno}: unknown parameter {name!r}")
+        try:
+            values[name] = float(value)
+        except ValueError:
+            raise ValueError(f"{source}:{lineno}: {name} value {value!r} is not a number") from None
+    return values
+
+
+def load_params(path: str | Path | None = None) -> dict[str, float]:
+    """Load a parameter file (default: the quad450 file) over the defaults.
+
+    The default file defines every parameter; a user file only needs the ones it changes.
+    Values are in ArduPilot units, as written; use :func:`to_si` to convert.
+    """
+    params = parse_parm(DEFAULT_PARAM_FILE.read_text(), str(DEFAULT_PARAM_FILE))
+    missing = set(SPECS) - set(params)
+    if missing:
+        raise ValueError(f"{DEFAULT_PARAM_FILE}: missing parameters {sorted(missing)}")
+    if path is not None and Path(path).resolve() != DEFAULT_PARAM_FILE:
+        params.update(parse_parm(Path(path).read_text(), str(path)))
+    return params
+
+
+def to_si(name: str, value: float) -> float:
+    """Value of parameter ``name`` in SI units."""
+    return value * SPECS[name].to_si
+
+
+def validate(params: dict[str, float]) -> None:
+    """Reject values that cannot fly, with a message that names the parameter."""
+    rate = params["SIM_RATE_HZ"]
+    if rate < 250:
+        raise ValueError(f"SIM_RATE_HZ={rate}: the physics must run at >= 250 Hz")
+    ratio = params["BEE_CTRL_PERIOD"] * rate
+    if ratio < 1 or abs(ratio - round(ratio)) > 1e-6:
+        raise ValueError(
+            f"BEE_CTRL_PERIOD={params['BEE_CTRL_PERIOD']} s is not a multiple of the physics "
+            f"step 1/SIM_RATE_HZ={1.0 / rate:.6g} s"
+        )
+    if not 0.0 < params["ANGLE_MAX"] <= 8000:
+        raise ValueError(f"ANGLE_MAX={params['ANGLE_MAX']} cdeg must be in (0, 8000]")
+    if not 0.0 <= params["MOT_SPIN_ARM"] <= params["MOT_SPIN_MIN"] < params["MOT_THST_HOVER"] < 1:
+        raise ValueError("need 0 <= MOT_SPIN_ARM <= MOT_SPIN_MIN < MOT_THST_HOVER < 1")
