@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 from collections.abc import Sequence
+from pathlib import Path
+
+from .frames import DEFAULT_ENDPOINT
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -20,6 +24,64 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--log-magnitude", action="store_true", help="channel 0 as log(1+|flow|/f)")
     r.add_argument("--out", required=True, help="output .npz (depth, flow, obs, ...)")
     r.add_argument("--png", help="also write a picture: top view + flow heatmap with arrows")
+
+    t = sub.add_parser("train", help="train independent PPO agents with the paper's settings")
+    t.add_argument("--agents", type=int, default=4, help="independently seeded agents (4)")
+    t.add_argument("--epochs", type=int, default=100, help="epochs per agent (100)")
+    t.add_argument("--steps-per-epoch", type=int, default=1024, help="PPO n_steps (1024)")
+    t.add_argument("--out", default="runs/paper", help="run folder (resumed if it exists)")
+    t.add_argument("--seed", type=int, default=0, help="base seed; agent i gets 1000*seed + i")
+    t.add_argument("--tunnels", default="1-6", help="training tunnels: 1-6, basic,three, ...")
+    t.add_argument("--jobs", type=int, help="agents trained at once (default: one per core)")
+    t.add_argument("--eval-episodes", type=int, default=4,
+                   help="test episodes per tunnel after each epoch (4)")
+    t.add_argument("--save-every-epoch", action="store_true", help="keep epochNNN.zip too")
+    t.add_argument("--size", default="80x60", help="camera WIDTHxHEIGHT (80x60)")
+    t.add_argument("--log-magnitude", action="store_true", help="channel 0 as log(1+|flow|/f)")
+    t.add_argument("--frame-stack", type=int, default=1, help="frames stacked (1)")
+
+    e = sub.add_parser("eval", help="deterministic test episodes of a checkpoint")
+    e.add_argument("--policy", required=True, help="checkpoint .zip from `bee-sitl train`")
+    e.add_argument("--tunnel", help="NAME, 1-6, all (default: the tunnels it trained on)")
+    e.add_argument("--episodes", type=int, default=32, help="episodes per tunnel (32)")
+    e.add_argument("--spawn", default="test", choices=("test", "train"))
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--out", help="folder for eval.json, trajectories.npz and figures")
+
+    pl = sub.add_parser("plot", help="success rate vs epoch of a training run (paper Fig. 4c/d)")
+    pl.add_argument("--run", required=True, help="the --out folder of `bee-sitl train`")
+    pl.add_argument("--tunnels", default="basic,three", help="tunnels to plot (basic,three)")
+    pl.add_argument("--out", default="figures", help="output folder (figures/)")
+
+    sm = sub.add_parser("sim", help="world, JSBSim airframe, autopilot (MAVLink), camera (Zenoh)")
+    sm.add_argument("--tunnel", default="basic", help="tunnel name, index or path")
+    sm.add_argument("--mavlink", default="tcpin:127.0.0.1:5760",
+                    help="where the autopilot listens (pymavlink string)")
+    mode = sm.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true",
+                      help="advance only when the setpoint answering the last frame arrived")
+    mode.add_argument("--speedup", type=float, default=1.0, help="real time x N (1)")
+    sm.add_argument("--vehicle", default="1", help="Zenoh key bee/<vehicle>/... (1)")
+    sm.add_argument("--zenoh-listen", action="append", help=f"endpoint ({DEFAULT_ENDPOINT})")
+    sm.add_argument("--start", choices=("ground", "air"), default="ground",
+                    help="on the floor disarmed, or hovering at flight height in GUIDED")
+    sm.add_argument("--spawn", choices=("test", "train"), default="test")
+    sm.add_argument("--seed", type=int, default=0, help="draws the spawn point")
+    sm.add_argument("--size", default="80x60", help="camera WIDTHxHEIGHT (80x60)")
+    sm.add_argument("--log-magnitude", action="store_true")
+    sm.add_argument("--duration", type=float, default=math.inf, help="sim seconds, then exit")
+    sm.add_argument("--signing-key", help="MAVLink 2 signing passphrase; unsigned is refused")
+    sm.add_argument("--quiet", action="store_true", help="no progress line")
+    sm.add_argument("--stats", help="write timing measurements (JSON) here on exit")
+
+    fl = sub.add_parser("fly", help="onboard process: Zenoh flow frames -> policy -> MAVLink")
+    fl.add_argument("--policy", help="checkpoint .zip (default: shipped agent 0)")
+    fl.add_argument("--mavlink", default="tcp:127.0.0.1:5760", help="pymavlink connection string")
+    fl.add_argument("--tunnel", default="basic", help="tunnel whose goal line ends the flight")
+    fl.add_argument("--vehicle", default="1")
+    fl.add_argument("--zenoh-connect", action="append", help=f"endpoint ({DEFAULT_ENDPOINT})")
+    fl.add_argument("--signing-key", help="MAVLink 2 signing passphrase")
+    fl.add_argument("--result", help="write the outcome and trajectory as JSON here")
     return p
 
 
@@ -44,6 +106,23 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             print(run(args.tunnel, args.pose, args.velocity, args.size, args.out, args.png,
                       args.log_magnitude))
+        elif args.command == "train":
+            _train(args)
+        elif args.command == "sim":
+            return _sim(args)
+        elif args.command == "fly":
+            from .fly import run as fly_run
+
+            if args.policy is None:
+                args.policy = str(_default_policy())
+            return fly_run(args)
+        elif args.command == "eval":
+            _eval(args)
+        elif args.command == "plot":
+            from .report import plot_run
+
+            print("wrote " + ", ".join(str(p) for p in plot_run(args.run, args.out,
+                                                                 args.tunnels)))
     except (ValueError, OSError) as exc:  # TunnelError is a ValueError
         print(f"bee-sitl {args.command}: error: {exc}", file=sys.stderr)
         return 2
@@ -51,6 +130,75 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"bee-sitl {args.command}: interrupted", file=sys.stderr)
         return 130
     return 0
+
+
+def _camera_options(args: argparse.Namespace) -> dict:
+    from .render import parse_size
+
+    w, h = parse_size(args.size)
+    return {"camera": {"width": w, "height": h, "log_magnitude": args.log_magnitude},
+            "frame_stack": args.frame_stack}
+
+
+def _train(args: argparse.Namespace) -> None:
+    from .env import parse_tunnels
+    from .train import TrainConfig, train
+
+    for name in ("agents", "epochs", "steps_per_epoch", "eval_episodes", "frame_stack"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be >= 1")
+    parse_tunnels(args.tunnels)  # fail before any process starts
+    cfg = TrainConfig(out=args.out, agents=args.agents, epochs=args.epochs,
+                      steps_per_epoch=args.steps_per_epoch, seed=args.seed, tunnels=args.tunnels,
+                      jobs=args.jobs, eval_episodes=args.eval_episodes,
+                      save_every_epoch=args.save_every_epoch, env=_camera_options(args))
+    finals = train(cfg)
+    print("trained: " + ", ".join(str(p) for p in finals))
+
+
+def _default_policy() -> Path:
+    from .checkpoint import shipped_agents
+
+    agents = shipped_agents()
+    if not agents:
+        raise ValueError("no shipped agents in this install; give --policy ckpt.zip")
+    return agents[0]
+
+
+def _sim(args: argparse.Namespace) -> int:
+    import hashlib
+
+    from .camera import CameraConfig
+    from .render import parse_size
+    from .sim import SimOptions, run
+
+    if args.speedup <= 0:
+        raise ValueError(f"--speedup {args.speedup}: must be positive")
+    w, h = parse_size(args.size)
+    key = hashlib.sha256(args.signing_key.encode()).digest() if args.signing_key else None
+    opt = SimOptions(tunnel=args.tunnel, mavlink=args.mavlink, lockstep=args.lockstep,
+                     speedup=args.speedup, vehicle=args.vehicle,
+                     listen=tuple(args.zenoh_listen or [DEFAULT_ENDPOINT]), start=args.start,
+                     spawn=args.spawn, seed=args.seed,
+                     camera=CameraConfig(width=w, height=h, log_magnitude=args.log_magnitude),
+                     duration=args.duration, signing_key=key, stats=args.stats)
+    return run(opt, progress=not args.quiet)
+
+
+def _eval(args: argparse.Namespace) -> None:
+    import json
+
+    from .report import evaluate_checkpoint, table
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes {args.episodes}: must be >= 1")
+    result, _ = evaluate_checkpoint(args.policy, args.tunnel, args.episodes, args.spawn,
+                                    args.seed, args.out)
+    print(table(result["summary"]))
+    if args.out:
+        print(f"wrote {args.out}/eval.json, trajectories.npz, trajectories_*.png")
+    else:
+        print(json.dumps(result["summary"]["all"]))
 
 
 if __name__ == "__main__":

@@ -82,3 +82,58 @@ def save(fig: plt.Figure, path: str | Path) -> Path:
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def top_view_rgb(tunnel: Tunnel, trajectory: np.ndarray, fov_deg: float, yaw: float,
+                 size: tuple[float, float] = (8.0, 2.6)) -> np.ndarray:
+    """An (H, W, 3) uint8 top view with the flown trajectory and the camera, for videos."""
+    fig, ax = plt.subplots(figsize=size, dpi=80)
+    draw_tunnel(ax, tunnel)
+    if len(trajectory):
+        ax.plot(trajectory[:, 0], trajectory[:, 1], color="tab:red", lw=1.2)
+        draw_camera(ax, trajectory[-1], yaw, fov_deg, reach=2.0)
+    fig.tight_layout()
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return rgb
+
+
+OUTCOME_COLOURS = {"success": "tab:green", "crash": "tab:red", "out_of_bounds": "tab:purple",
+                   "timeout": "tab:orange"}
+
+
+def trajectories_figure(tunnel: Tunnel, episodes: list, title: str) -> plt.Figure:
+    """Trajectories over the tunnel's top view, coloured by outcome (paper Fig. 4a/b)."""
+    fig, ax = plt.subplots(figsize=(11, 3.6))
+    draw_tunnel(ax, tunnel)
+    seen = set()
+    for e in episodes:
+        c = OUTCOME_COLOURS.get(e.outcome, "k")
+        ax.plot(e.trajectory[:, 0], e.trajectory[:, 1], color=c, lw=1, alpha=0.8,
+                label=e.outcome if e.outcome not in seen else None)
+        ax.plot(e.trajectory[-1, 0], e.trajectory[-1, 1], "o" if e.outcome == "success"
+                else "x", color=c, ms=4)
+        seen.add(e.outcome)
+    ax.legend(loc="upper right", fontsize=8, ncols=len(seen))
+    ax.set_title(title)
+    return fig
+
+
+def success_curves_figure(curves: dict[str, list[np.ndarray]], epochs: np.ndarray,
+                          agents: list[str]) -> plt.Figure:
+    """Success rate vs epoch per tunnel: one line per agent and their mean (paper Fig. 4c/d)."""
+    fig, axes = plt.subplots(1, len(curves), figsize=(5.5 * len(curves), 3.6), squeeze=False)
+    for ax, (name, per_agent) in zip(axes[0], curves.items(), strict=True):
+        for label, y in zip(agents, per_agent, strict=True):
+            ax.plot(epochs[:len(y)], y, lw=0.8, alpha=0.6, label=label)
+        n = min(len(y) for y in per_agent)
+        mean = np.mean([y[:n] for y in per_agent], axis=0)
+        ax.plot(epochs[:n], mean, color="k", lw=2, label="mean")
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("epoch (1024 steps)")
+        ax.set_ylabel("success rate")
+        ax.set_title("all training tunnels" if name == "all" else f"tunnel {name}")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    return fig

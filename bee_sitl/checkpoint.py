@@ -1,0 +1,87 @@
+"""Checkpoints: an SB3 ``.zip`` plus a ``.json`` of what it was trained on.
+
+Later tools (eval, fly, analyse) read the metadata before loading, so a policy is never run on
+observations of another shape or meaning without a clear error.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+
+SHIPPED = "agents"  # package folder of the shipped agents
+
+
+def meta_path(ckpt: str | Path) -> Path:
+    return Path(ckpt).with_suffix(".json")
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=5, cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def write_meta(ckpt: str | Path, **fields: Any) -> Path:
+    meta = {"package": "bee-sitl", "version": __version__, "git_commit": git_commit(), **fields}
+    p = meta_path(ckpt)
+    p.write_text(json.dumps(meta, indent=2, sort_keys=True))
+    return p
+
+
+def read_meta(ckpt: str | Path) -> dict[str, Any]:
+    """Metadata of a checkpoint; one clear line if the checkpoint or its metadata is missing."""
+    ckpt = Path(ckpt)
+    if not ckpt.is_file():
+        raise ValueError(f"{ckpt}: no such checkpoint; give the path to a .zip written by "
+                         "`bee-sitl train`")
+    p = meta_path(ckpt)
+    if not p.is_file():
+        raise ValueError(f"{ckpt}: no metadata file {p.name} beside it; checkpoints must come "
+                         "from `bee-sitl train` (which writes both)")
+    try:
+        meta = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p}: unreadable metadata ({exc}); re-save the checkpoint") from None
+    if meta.get("package") != "bee-sitl" or "env" not in meta:
+        raise ValueError(f"{p}: not bee-sitl checkpoint metadata (no 'env' options)")
+    return meta
+
+
+def check_camera(meta: dict[str, Any], camera: dict[str, Any], where: str) -> None:
+    """Fail clearly if a checkpoint's camera differs from the one its inputs come from."""
+    trained = meta["env"]["camera"]
+    keys = ("width", "height", "fov_deg", "log_magnitude", "angular")
+    diff = [f"{k} {trained.get(k)} (trained) vs {camera.get(k)} ({where})"
+            for k in keys if trained.get(k) != camera.get(k)]
+    stack = meta["env"].get("frame_stack", 1)
+    if camera.get("frame_stack", stack) != stack:
+        diff.append(f"frame_stack {stack} (trained) vs {camera.get('frame_stack')} ({where})")
+    if diff:
+        raise ValueError(f"checkpoint {meta.get('path', '?')}: camera mismatch: "
+                         + "; ".join(diff) + "; use a checkpoint trained on this camera")
+
+
+def shipped_agents() -> list[Path]:
+    """The pretrained agents inside the package, sorted."""
+    folder = resources.files("bee_sitl") / SHIPPED
+    return sorted(Path(str(p)) for p in folder.iterdir() if str(p).endswith(".zip")) \
+        if folder.is_dir() else []
+
+
+def load_policy(ckpt: str | Path, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
+    """SB3 PPO model and its metadata, after checking the metadata exists."""
+    from stable_baselines3 import PPO
+
+    meta = read_meta(ckpt)
+    meta["path"] = str(ckpt)
+    model = PPO.load(str(ckpt), device=device)
+    return model, meta

@@ -1,0 +1,147 @@
+"""Deterministic test episodes, many at once: outcomes, progress, time to goal, centring.
+
+Episodes run in a small batch of envs stepped together, so the policy sees one batched forward
+per control step instead of one per env. Episode k on tunnel T is always seeded the same way,
+so per-epoch evaluations during training are comparable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import tunnels
+from tunnels import Tunnel
+
+from .env import BeeTunnelEnv
+
+OUTCOMES = ("success", "crash", "out_of_bounds", "timeout")
+CENTRING_MARGIN = 1.0  # m: an x is obstacle-free if no column or baffle lies within this
+
+
+@dataclass
+class Episode:
+    tunnel: str
+    seed: int
+    outcome: str
+    steps: int
+    time: float
+    progress: float  # furthest x minus start x, m
+    min_clearance: float  # closest approach to a wall, column or baffle, m
+    centring: float  # mean |y - centre| over obstacle-free stretches, m (nan if none)
+    trajectory: np.ndarray = field(repr=False)  # (T, 3) NED positions
+
+
+def episode_seed(seed: int, tunnel_index: int, episode: int) -> int:
+    return int(np.random.SeedSequence([seed, tunnel_index, episode]).generate_state(1)[0])
+
+
+def obstacle_free(tunnel: Tunnel, x: np.ndarray) -> np.ndarray:
+    """Where along x no column or baffle is within CENTRING_MARGIN (the bees' centring test)."""
+    free = np.ones_like(x, dtype=bool)
+    for c in tunnel.columns:
+        free &= np.abs(x - c.x) > 0.5 * c.dx + CENTRING_MARGIN
+    for b in tunnel.baffles:
+        free &= (x < b[:, 0].min() - CENTRING_MARGIN) | (x > b[:, 0].max() + CENTRING_MARGIN)
+    lo, hi = tunnel.x_range
+    return free & (x > lo) & (x < hi)
+
+
+def centring(tunnel: Tunnel, traj: np.ndarray) -> float:
+    mask = obstacle_free(tunnel, traj[:, 0])
+    if not mask.any():
+        return float("nan")
+    return float(np.mean(np.abs(traj[mask, 1] - tunnel.centre_y(traj[mask, 0]))))
+
+
+def min_clearance(tunnel: Tunnel, traj: np.ndarray) -> float:
+    return float(min(tunnels.nearest(tunnel, p, floor=False)[0] for p in traj))
+
+
+def run_episodes(
+    act: Callable[[np.ndarray], np.ndarray],
+    tunnel_names: Sequence[str],
+    episodes: int,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    spawn: str = "test",
+    batch: int = 16,
+    on_episode: Callable[[Episode], None] | None = None,
+) -> list[Episode]:
+    """Run `episodes` deterministic episodes on each tunnel; act maps (B, C, H, W) -> (B, 2)."""
+    jobs = [(name, ti, k) for ti, name in enumerate(tunnel_names) for k in range(episodes)]
+    kwargs = {**(env_kwargs or {}), "tunnels": list(tunnel_names), "spawn": spawn}
+    envs = [BeeTunnelEnv(**kwargs) for _ in range(min(batch, len(jobs)))]
+    done: list[tuple[int, Episode]] = []
+    pending = iter(range(len(jobs)))
+
+    def start(env: BeeTunnelEnv, j: int) -> tuple[BeeTunnelEnv, int, np.ndarray, float]:
+        name, ti, k = jobs[j]
+        obs, info = env.reset(seed=episode_seed(seed, ti, k), options={"tunnel": name})
+        return env, j, obs, float(info["position"][0])
+
+    running = [start(env, j) for env, j in zip(envs, pending, strict=False)]
+    while running:
+        actions = act(np.stack([r[2] for r in running]))
+        nxt = []
+        for (env, j, _, x0), a in zip(running, actions, strict=True):
+            o, _, term, trunc, info = env.step(a)
+            if not (term or trunc):
+                nxt.append((env, j, o, x0))
+                continue
+            name, ti, k = jobs[j]
+            traj = np.array(env.trajectory)
+            ep = Episode(
+                tunnel=name, seed=episode_seed(seed, ti, k), outcome=info["outcome"],
+                steps=env.steps, time=info["t"], progress=env.furthest - x0,
+                min_clearance=min_clearance(env.tunnel, traj),
+                centring=centring(env.tunnel, traj), trajectory=traj)
+            done.append((j, ep))
+            if on_episode:
+                on_episode(ep)
+            j_next = next(pending, None)
+            if j_next is not None:
+                nxt.append(start(env, j_next))
+        running = nxt
+    return [ep for _, ep in sorted(done, key=lambda d: d[0])]
+
+
+def summarise(episodes: Sequence[Episode]) -> dict[str, dict[str, float]]:
+    """Per tunnel (and 'all'): outcome rates, mean progress, mean time to goal, centring."""
+    by: dict[str, list[Episode]] = {}
+    for e in episodes:
+        by.setdefault(e.tunnel, []).append(e)
+    by["all"] = list(episodes)
+    out = {}
+    for name, eps in by.items():
+        n = len(eps)
+        ok = [e for e in eps if e.outcome == "success"]
+        cent = [e.centring for e in eps if np.isfinite(e.centring)]
+        out[name] = {
+            "episodes": n,
+            **{f"{o}_rate": sum(e.outcome == o for e in eps) / n for o in OUTCOMES},
+            "mean_progress": float(np.mean([e.progress for e in eps])),
+            "mean_time_to_goal": float(np.mean([e.time for e in ok])) if ok else float("nan"),
+            "mean_centring": float(np.mean(cent)) if cent else float("nan"),
+            "min_clearance": float(np.min([e.min_clearance for e in eps])),
+        }
+    return out
+
+
+def policy_actor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """Deterministic batched actions of an SB3 model (the Gaussian's mean, clipped)."""
+    import torch
+
+    from .policy import MeanAction
+
+    torch.set_num_threads(1)  # many small batches: threads only fight the envs for the cores
+    net = MeanAction(model.policy).eval()
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return np.clip(net(torch.as_tensor(obs)).numpy(), -1.0, 1.0)
+
+    return act

@@ -1,0 +1,88 @@
+"""Pick each trained agent's checkpoint by validation and copy it into the package.
+
+    bee-sitl train --agents 4 --epochs 100 --out runs/paper --save-every-epoch
+    python scripts/ship_agents.py --run runs/paper
+
+Why selection: PPO's deterministic policy swings from epoch to epoch (see the success curves
+in the README), so the last epoch is not the best one. For each agent, the epochs whose
+per-epoch evaluation succeeded in >= 95 % of its episodes are candidates (the latest --max
+of them); each candidate is validated on the *training* spawn regions with seeds the test
+evaluation never uses, and the best mean success (latest epoch on ties) is shipped. The
+shipped agents are then judged by `bee-sitl eval` on the test spawns, as any checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+from pathlib import Path
+
+from tqdm import tqdm
+
+from bee_sitl.checkpoint import SHIPPED, load_policy, read_meta, write_meta
+from bee_sitl.evaluate import policy_actor, run_episodes, summarise
+
+PACKAGE_AGENTS = Path(__file__).resolve().parents[1] / "bee_sitl" / SHIPPED
+VALIDATION_SEED = 10_000  # never used by the per-epoch or the test evaluation
+
+
+def candidates(folder: Path, threshold: float, most: int) -> list[int]:
+    with (folder / "eval.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    good = [int(r["epoch"]) for r in rows if float(r["success_rate"]) >= threshold]
+    return good[-most:] if good else [int(rows[-1]["epoch"])]
+
+
+def validate(ckpt: Path, episodes: int, seed: int) -> dict:
+    model, meta = load_policy(ckpt)
+    env = meta["env"]
+    eps = run_episodes(policy_actor(model), env["tunnels"], episodes, seed=seed, spawn="train",
+                       env_kwargs={"camera": env["camera"], "frame_stack": env["frame_stack"]})
+    return summarise(eps)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", default="runs/paper", help="a `bee-sitl train` --out folder")
+    ap.add_argument("--episodes", type=int, default=8, help="validation episodes per tunnel")
+    ap.add_argument("--threshold", type=float, default=0.95)
+    ap.add_argument("--max", type=int, default=8, help="candidates per agent")
+    ap.add_argument("--out", default=str(PACKAGE_AGENTS))
+    args = ap.parse_args()
+    run, out = Path(args.run), Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    agents = sorted(p for p in run.glob("agent*") if (p / "eval.csv").is_file())
+    for folder in agents:
+        agent = int(folder.name[len("agent"):])
+        scores = {}
+        for epoch in tqdm(candidates(folder, args.threshold, args.max), desc=folder.name):
+            s = validate(folder / f"epoch{epoch:03d}.zip", args.episodes,
+                         VALIDATION_SEED + agent)
+            scores[epoch] = (s["all"]["success_rate"], epoch)
+        best = max(scores, key=lambda e: scores[e])
+        src = folder / f"epoch{best:03d}.zip"
+        dst = out / f"agent{agent}.zip"
+        shutil.copyfile(src, dst)
+        meta = read_meta(src)
+        meta["selection"] = {
+            "rule": __doc__.split("\n\n")[2].replace("\n", " ").strip(),
+            "epoch": best, "validation_success": {str(e): v[0] for e, v in scores.items()},
+            "validation_episodes_per_tunnel": args.episodes,
+            "command": f"python scripts/ship_agents.py --run {args.run}"}
+        meta.pop("git_commit", None)
+        write_meta(dst, **{k: v for k, v in meta.items() if k not in ("package", "version")})
+        print(f"{folder.name}: shipped epoch {best} (validation success "
+              f"{scores[best][0]:.0%}) -> {dst}")
+    (out / "README.md").write_text(
+        "# Shipped agents\n\nFour independently seeded PPO agents trained with the paper's "
+        "settings by\n\n    " + json.loads((agents[0] / "last.json").read_text())["command"]
+        + "\n\nand picked by validation with `python scripts/ship_agents.py --run "
+        f"{args.run}` (see that script for the rule). Each `.json` holds the env options, seed, "
+        "training command and selection.\n")
+
+
+if __name__ == "__main__":
+    main()
