@@ -24,6 +24,7 @@ demo: $(STAMP)
 	mkdir -p figures
 	$(BIN)/bee-sitl render --tunnel basic --pose -3,0.4,-1.5,0 --velocity 1.5,0.3,0 \
 		--out figures/frame.npz --png figures/frame.png
+	$(BIN)/python scripts/sitl.py --tunnel three --out figures
 
 test: $(STAMP)
 	$(BIN)/ruff check .
@@ -39,6 +40,8 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/camera.py
 	$(BIN)/python benchmarks/airframe.py
+	$(BIN)/python benchmarks/env.py
+	$(BIN)/python benchmarks/sitl.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

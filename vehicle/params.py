@@ -67,6 +67,8 @@ SPECS: dict[str, ParamSpec] = {
     "FS_CRASH_CHECK": ParamSpec("bool", 1.0, None),
     "BEE_LAND_DET_S": ParamSpec("s", 1.0, None),
     "BEE_TKOFF_TOL": ParamSpec("m", 1.0, None),
+    # Read by the MAVLink autopilot (vehicle/autopilot.py), not by the controller.
+    "GUID_TIMEOUT": ParamSpec("s", 1.0, None),
 }
 
 
@@ -127,5 +129,8 @@ def validate(params: dict[str, float]) -> None:
         )
     if not 0.0 < params["ANGLE_MAX"] <= 8000:
         raise ValueError(f"ANGLE_MAX={params['ANGLE_MAX']} cdeg must be in (0, 8000]")
+    if not 0.1 <= params["GUID_TIMEOUT"] <= 5.0:
+        raise ValueError(f"GUID_TIMEOUT={params['GUID_TIMEOUT']} s must be in [0.1, 5] "
+                         "(ArduCopter's range)")
     if not 0.0 <= params["MOT_SPIN_ARM"] <= params["MOT_SPIN_MIN"] < params["MOT_THST_HOVER"] < 1:
         raise ValueError("need 0 <= MOT_SPIN_ARM <= MOT_SPIN_MIN < MOT_THST_HOVER < 1")

@@ -200,6 +200,11 @@ class Quadrotor:
         """Held yaw target, rad."""
         return self._ctl.yaw_target
 
+    @property
+    def height_target(self) -> float:
+        """Held height target, m above the floor (the MAVLink autopilot adopts it on reset)."""
+        return self._ctl.height_target
+
     # --- state ----------------------------------------------------------------------------
     @property
     def t(self) -> float:

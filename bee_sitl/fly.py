@@ -1,0 +1,299 @@
+"""`bee-sitl fly`: the onboard process. Flow frames in (Zenoh), velocity setpoints out (MAVLink).
+
+It uses only what a real ArduCopter accepts — HEARTBEAT, DO_SET_MODE GUIDED, ARM_DISARM,
+NAV_TAKEOFF, SET_POSITION_TARGET_LOCAL_NED (velocity, type_mask 0x0DC7, LOCAL_NED) and
+NAV_LAND — so ``--mavlink`` pointed at a real autopilot or ArduPilot SITL needs no change.
+The target velocity is integrated exactly as the env does (``Task.integrate``), so a policy
+flies the same task here as in training.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .frames import DEFAULT_ENDPOINT, FlowFrame, GapCounter, encode_json, key, zenoh_config
+from .task import Task
+
+VELOCITY_ONLY = 0x0DC7  # ignore position, acceleration, yaw and yaw rate (ArduPilot docs)
+GUIDED = 4  # ArduCopter custom mode numbers
+LAND = 9
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_CONNECT, EXIT_LINK = 0, 1, 2, 3, 4
+
+
+class FlyError(RuntimeError):
+    """The flight could not go on; ``code`` is the process exit status."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass
+class FlightResult:
+    outcome: str
+    time: float = 0.0
+    frames: int = 0
+    lost_frames: int = 0
+    trajectory: list[list[float]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"outcome": self.outcome, "time": self.time, "frames": self.frames,
+                "lost_frames": self.lost_frames, "trajectory": self.trajectory}
+
+
+class Link:
+    """The MAVLink side: handshake, mode, arming, takeoff, setpoints, and link health."""
+
+    def __init__(self, url: str, timeout: float = 30.0, signing_key: bytes | None = None) -> None:
+        from pymavlink import mavutil
+
+        self.mavutil = mavutil
+        deadline = time.monotonic() + timeout
+        self.conn = None
+        while self.conn is None:
+            try:
+                self.conn = mavutil.mavlink_connection(url, source_system=1,
+                                                       source_component=191, autoreconnect=False)
+            except OSError as exc:  # sim not listening yet
+                if time.monotonic() > deadline:
+                    raise FlyError(f"--mavlink {url}: cannot connect ({exc}); is the autopilot "
+                                   "(bee-sitl sim) running there?", EXIT_CONNECT) from None
+                time.sleep(0.2)
+        if signing_key:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        hb = self.conn.wait_heartbeat(timeout=max(deadline - time.monotonic(), 1.0))
+        if hb is None:
+            raise FlyError(f"--mavlink {url}: no heartbeat in {timeout:g} s; is the autopilot "
+                           "running and talking MAVLink there?", EXIT_CONNECT)
+        self.last_heartbeat = time.monotonic()
+        self.armed = bool(hb.base_mode & 128)
+        self.mode = hb.custom_mode
+        self.landed_state = 0
+        self.crashed: str | None = None
+        self.statustext: list[str] = []
+
+    def pump(self) -> None:
+        """Read everything pending; track heartbeat, arming, mode, landed state, crashes."""
+        mavlink = self.mavutil.mavlink
+        while True:
+            try:
+                m = self.conn.recv_match(blocking=False)
+            except (OSError, ConnectionError):
+                m = None
+            if m is None:
+                return
+            t = m.get_type()
+            if t == "HEARTBEAT" and m.get_srcSystem() == self.conn.target_system \
+                    and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+                self.last_heartbeat = time.monotonic()
+                self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.mode = m.custom_mode
+            elif t == "EXTENDED_SYS_STATE":
+                self.landed_state = m.landed_state
+            elif t == "STATUSTEXT":
+                text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+                self.statustext.append(text)
+                if "crash" in text.lower():
+                    self.crashed = text
+
+    def alive(self, within: float) -> bool:
+        return time.monotonic() - self.last_heartbeat < within
+
+    def command(self, cmd: int, *params: float, wait: float = 5.0) -> int | None:
+        """COMMAND_LONG and its COMMAND_ACK result (None if no ACK came)."""
+        p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
+        self.conn.mav.command_long_send(self.conn.target_system, self.conn.target_component,
+                                        cmd, 0, *p)
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline:
+            ack = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
+            if ack is not None and ack.command == cmd:
+                return ack.result
+        return None
+
+    def request(self, message_id: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE: the autopilot sends it now (works while lockstep waits)."""
+        self.conn.mav.command_long_send(self.conn.target_system, self.conn.target_component,
+                                        self.mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                        message_id, 0, 0, 0, 0, 0, 0)
+
+    def wait_for(self, condition: Any, timeout: float, what: str,
+                 refresh: int | None = None) -> None:
+        """Pump messages until condition(); `refresh` is a message id re-requested each 0.5 s."""
+        deadline = time.monotonic() + timeout
+        asked = 0.0
+        while not condition():
+            if refresh is not None and time.monotonic() - asked > 0.5:
+                self.request(refresh)
+                asked = time.monotonic()
+            self.pump()
+            if self.crashed:
+                raise FlyError(f"autopilot reported: {self.crashed}", EXIT_FAILED)
+            if time.monotonic() > deadline:
+                raise FlyError(f"timed out after {timeout:g} s waiting for {what}", EXIT_LINK)
+            time.sleep(0.01)
+
+    def prepare(self, height: float) -> None:
+        """GUIDED, armed, and airborne at height (takeoff only if on the ground)."""
+        mavlink = self.mavutil.mavlink
+        self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                     GUIDED)
+        self.wait_for(lambda: self.mode == GUIDED, 10.0, "GUIDED mode")
+        if not self.armed:
+            result = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            if result not in (mavlink.MAV_RESULT_ACCEPTED, None):
+                raise FlyError(f"arming refused (MAV_RESULT {result})", EXIT_FAILED)
+            self.wait_for(lambda: self.armed, 10.0, "arming")
+        ext = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+        self.wait_for(lambda: self.landed_state != 0, 5.0, "EXTENDED_SYS_STATE", refresh=ext)
+        if self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND:
+            result = self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, height)
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                raise FlyError(f"takeoff refused (MAV_RESULT {result})", EXIT_FAILED)
+            self.landed_state = 0
+            self.wait_for(lambda: self.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR,
+                          60.0, f"takeoff to {height:g} m", refresh=ext)
+
+    def velocity(self, vx: float, vy: float, t: float) -> None:
+        self.conn.mav.set_position_target_local_ned_send(
+            int(t * 1000) & 0xFFFFFFFF, self.conn.target_system, self.conn.target_component,
+            self.mavutil.mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY,
+            0, 0, 0, vx, vy, 0.0, 0, 0, 0, 0, 0)
+
+    def land(self) -> None:
+        self.command(self.mavutil.mavlink.MAV_CMD_NAV_LAND, wait=2.0)
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def fly(policy: str | Path, mavlink: str, tunnel: str = "basic", vehicle: str = "1",
+        connect: list[str] | None = None, height: float | None = None, task: Task | None = None,
+        link_timeout: float = 5.0, land: bool = True, signing_key: bytes | None = None,
+        progress: bool = True) -> FlightResult:
+    """Fly one episode; returns the outcome, raises FlyError (with an exit code) otherwise."""
+    import torch
+    import zenoh
+
+    import tunnels as tunnel_world
+
+    from .checkpoint import load_policy
+    from .policy import MeanAction
+
+    # Frames arrive on a Zenoh thread; a short GIL switch interval hands them to this loop at
+    # once instead of after Python's default 5 ms (measured: median latency 4.7 -> ~1 ms).
+    sys.setswitchinterval(2e-4)
+    torch.set_num_threads(1)
+    world = tunnel_world.load(tunnel)
+    model, meta = load_policy(policy)
+    net = MeanAction(model.policy).eval()
+    task = task or Task(**meta["env"]["task"])
+    stack = int(meta["env"]["frame_stack"])
+    cam = meta["env"]["camera"]
+    want = (3, cam["height"], cam["width"])
+    height = world.flight_height if height is None else height
+
+    link = Link(mavlink, signing_key=signing_key)
+    frames: queue.Queue[FlowFrame] = queue.Queue()
+    session = zenoh.open(zenoh_config(connect=connect or [DEFAULT_ENDPOINT]))
+    sub = session.declare_subscriber(
+        key(vehicle, "flow"),
+        lambda s: frames.put(FlowFrame.decode(s.payload.to_bytes(),
+                                              s.attachment.to_bytes() if s.attachment else b"")))
+    cmd_pub = session.declare_publisher(key(vehicle, "command"))
+    gaps = GapCounter()
+    result = FlightResult(outcome="aborted")
+    try:
+        link.prepare(height)
+        target = np.zeros(2)
+        stacked = np.zeros((3 * stack, *want[1:]), np.float32)
+        answered = -1
+        t0: float | None = None
+        while True:
+            link.pump()
+            if link.crashed:
+                result.outcome = "crash"
+                break
+            if not link.alive(link_timeout):
+                raise FlyError(f"lost the autopilot: no heartbeat for {link_timeout:g} s",
+                               EXIT_LINK)
+            try:
+                f = frames.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            while not frames.empty():  # always answer the newest frame
+                newer = frames.get_nowait()
+                gaps.see(f.seq)
+                f = newer
+            gaps.see(f.seq)
+            if f.seq <= answered:
+                continue  # a re-sent frame we already answered
+            if f.obs.shape != want:
+                raise FlyError(f"flow frames are {f.obs.shape}, the policy was trained on "
+                               f"{want}; run the sim with the policy's camera", EXIT_INPUT)
+            if t0 is None:
+                t0 = f.t
+            x = float(f.position[0])
+            result.trajectory.append([float(v) for v in f.position])
+            if world.reached_goal(f.position):
+                result.outcome = "success"
+            elif world.out_of_bounds(f.position):
+                result.outcome = "out_of_bounds"
+            elif f.t - t0 >= task.time_limit - 1e-9:
+                result.outcome = "timeout"
+            if result.outcome != "aborted":
+                result.time = f.t - t0
+                break
+            if stack > 1:
+                stacked[3:] = stacked[:-3].copy()
+            stacked[:3] = f.obs
+            with torch.no_grad():
+                action = np.clip(net(torch.as_tensor(stacked[None])).numpy()[0], -1.0, 1.0)
+            target = task.integrate(target, action)
+            link.velocity(float(target[0]), float(target[1]), f.t)
+            answered = f.seq
+            result.frames += 1
+            cmd_pub.put(encode_json({"seq": f.seq, "t": f.t, "action": action.tolist(),
+                                     "target": target.tolist()}))
+            if progress and result.frames % 20 == 0:
+                print(f"\rfly: t={f.t - t0:5.1f} s  x={x:6.2f} m  frames={result.frames}",
+                      end="", file=sys.stderr, flush=True)
+        result.lost_frames = gaps.lost
+        if result.time == 0.0 and t0 is not None and result.trajectory:
+            result.time = len(result.trajectory) * task.dt
+        if land and result.outcome != "crash":
+            link.velocity(0.0, 0.0, 0.0)
+            link.land()
+            link.wait_for(lambda: not link.armed, 60.0, "landing (disarm on touchdown)")
+    finally:
+        if progress:
+            print(file=sys.stderr)
+        sub.undeclare()
+        cmd_pub.undeclare()
+        session.close()
+        link.close()
+    return result
+
+
+def run(args: Any) -> int:
+    """CLI body: one line of outcome, JSON to --result, exit status by outcome."""
+    key_bytes = args.signing_key.encode() if getattr(args, "signing_key", None) else None
+    try:
+        res = fly(args.policy, args.mavlink, tunnel=args.tunnel, vehicle=args.vehicle,
+                  connect=args.zenoh_connect, signing_key=key_bytes)
+    except FlyError as exc:
+        print(f"bee-sitl fly: error: {exc}", file=sys.stderr)
+        return exc.code
+    print(f"fly: {res.outcome} after {res.time:.2f} s, {res.frames} frames, "
+          f"{res.lost_frames} lost")
+    if args.result:
+        Path(args.result).write_text(json.dumps(res.to_dict()))
+    return EXIT_OK if res.outcome == "success" else EXIT_FAILED

@@ -1,0 +1,158 @@
+"""`scripts/sitl.py`: the closed loop as separate processes talking real protocols.
+
+Starts ``bee-sitl sim`` (world, airframe, autopilot, camera) and ``bee-sitl fly`` (the onboard
+policy process) as children on free loopback ports, shows the flight's progress, prints the
+outcome, writes a trajectory figure, and ends every child on every exit path, Ctrl-C included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FIGURES = Path("figures")
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Children:
+    """Child processes that are always ended: terminate, then kill after a grace period."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, args: list[str], **kw: Any) -> subprocess.Popen:
+        p = subprocess.Popen(args, **kw)
+        self.procs.append(p)
+        return p
+
+    def stop(self, grace: float = 5.0) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        deadline = time.monotonic() + grace
+        for p in self.procs:
+            try:
+                p.wait(max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="sitl.py", description=__doc__)
+    ap.add_argument("--policy", help="checkpoint .zip (default: a shipped agent)")
+    ap.add_argument("--tunnel", default="basic", help="tunnel name, index or path (basic)")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", action="store_true", help="deterministic, as fast as possible")
+    mode.add_argument("--speedup", type=float, default=None, help="real time x N (default 1)")
+    ap.add_argument("--seed", type=int, default=0, help="draws the spawn point (0)")
+    ap.add_argument("--start", choices=("ground", "air"), default="ground",
+                    help="take off from the floor (default) or start hovering at the spawn")
+    ap.add_argument("--vehicle", default="1", help="Zenoh keys bee/<vehicle>/... (1)")
+    ap.add_argument("--out", default=str(FIGURES), help="folder for the trajectory figure")
+    ap.add_argument("--timeout", type=float, default=600.0, help="wall seconds before giving up")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    import tunnels
+
+    from .checkpoint import read_meta, shipped_agents
+
+    try:
+        world = tunnels.load(args.tunnel)
+        policy = args.policy
+        if policy is None:
+            agents = shipped_agents()
+            if not agents:
+                raise ValueError("no shipped agents in this install; give --policy ckpt.zip")
+            policy = str(agents[0])
+        meta = read_meta(policy)
+        if args.speedup is not None and args.speedup <= 0:
+            raise ValueError(f"--speedup {args.speedup}: must be positive")
+    except (ValueError, OSError) as exc:
+        print(f"sitl.py: error: {exc}", file=sys.stderr)
+        return 2
+
+    cam = meta["env"]["camera"]
+    mav, zen = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{zen}"
+    py = [sys.executable, "-m", "bee_sitl.cli"]
+    timing = ["--lockstep"] if args.lockstep else ["--speedup", str(args.speedup or 1.0)]
+    result_file = Path(tempfile.mkstemp(prefix="bee-fly-", suffix=".json")[1])
+    children = Children()
+
+    def on_term(*_: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    code = 1
+    try:
+        sim = children.start([*py, "sim", "--tunnel", args.tunnel, "--mavlink",
+                              f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
+                              "--start", args.start, "--seed", str(args.seed), "--vehicle",
+                              args.vehicle, "--size",
+                              f"{cam['width']}x{cam['height']}", "--quiet", *timing]
+                             + (["--log-magnitude"] if cam.get("log_magnitude") else []))
+        fly = children.start([*py, "fly", "--policy", policy, "--mavlink",
+                              f"tcp:127.0.0.1:{mav}", "--tunnel", args.tunnel,
+                              "--zenoh-connect", endpoint, "--vehicle", args.vehicle,
+                              "--result", str(result_file)])
+        deadline = time.monotonic() + args.timeout
+        while fly.poll() is None:
+            if sim.poll() is not None:
+                print(f"sitl.py: error: the sim exited (status {sim.returncode}) mid-flight",
+                      file=sys.stderr)
+                break
+            if time.monotonic() > deadline:
+                print(f"sitl.py: error: no outcome after {args.timeout:g} s; stopping",
+                      file=sys.stderr)
+                break
+            time.sleep(0.1)
+        code = fly.returncode if fly.returncode is not None else 1
+        if result_file.stat().st_size:
+            res = json.loads(result_file.read_text())
+            report(world, res, Path(args.out), args)
+    except KeyboardInterrupt:
+        print("sitl.py: interrupted; stopping the sim and the onboard process", file=sys.stderr)
+        code = 130
+    finally:
+        children.stop()
+        result_file.unlink(missing_ok=True)
+    return code
+
+
+def report(world: Any, res: dict[str, Any], out: Path, args: argparse.Namespace) -> None:
+    import tunnels
+
+    from . import plots
+    from .evaluate import Episode
+
+    traj = np.array(res["trajectory"]) if res["trajectory"] else np.zeros((0, 3))
+    clearance = min((tunnels.nearest(world, p, floor=False)[0] for p in traj), default=np.nan)
+    print(f"outcome: {res['outcome']}  time {res['time']:.2f} s  min clearance "
+          f"{clearance:.2f} m  frames {res['frames']} ({res['lost_frames']} lost)")
+    if len(traj):
+        ep = Episode(tunnel=world.name, seed=args.seed, outcome=res["outcome"],
+                     steps=len(traj), time=res["time"], progress=float(np.ptp(traj[:, 0])),
+                     min_clearance=clearance, centring=np.nan, trajectory=traj)
+        fig = plots.trajectories_figure(world, [ep], f"sitl.py on {world.name}: "
+                                        f"{res['outcome']} in {res['time']:.1f} s")
+        path = plots.save(fig, out / f"sitl_{world.name}.png")
+        print(f"wrote {path}")

@@ -1,0 +1,231 @@
+"""The flight stack end to end, as separate processes over real sockets on 127.0.0.1.
+
+These start `bee-sitl sim` and `bee-sitl fly` (each imports torch, JSBSim and Zenoh), so they
+are marked slow: CI runs them, `make test-fast` skips them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import tunnels
+from bee_sitl.checkpoint import load_policy, shipped_agents
+from bee_sitl.env import BeeTunnelEnv
+from bee_sitl.policy import MeanAction
+from bee_sitl.sitl import free_port
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+PY = [sys.executable, "-m", "bee_sitl.cli"]
+
+
+class Stack:
+    """A sim and (optionally) a fly process on free ports; always ended by stop()."""
+
+    def __init__(self, tmp: Path, *sim_args: str) -> None:
+        self.mav, zen = free_port(), free_port()
+        self.endpoint = f"tcp/127.0.0.1:{zen}"
+        self.result = tmp / "fly.json"
+        self.procs: list[subprocess.Popen] = []
+        self.sim = self._start([*PY, "sim", "--mavlink", f"tcpin:127.0.0.1:{self.mav}",
+                                "--zenoh-listen", self.endpoint, "--quiet", *sim_args])
+
+    def _start(self, args: list[str]) -> subprocess.Popen:
+        p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.procs.append(p)
+        return p
+
+    def fly(self, policy: Path, tunnel: str = "basic") -> subprocess.Popen:
+        self.fly_proc = self._start([*PY, "fly", "--policy", str(policy), "--mavlink",
+                                     f"tcp:127.0.0.1:{self.mav}", "--tunnel", tunnel,
+                                     "--zenoh-connect", self.endpoint, "--result",
+                                     str(self.result)])
+        return self.fly_proc
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def agent() -> Path:
+    agents = shipped_agents()
+    assert agents, "the package ships its agents"
+    return agents[0]
+
+
+def in_process_trajectory(policy: Path, tunnel: str, seed: int) -> tuple[np.ndarray, str]:
+    model, _ = load_policy(policy)
+    net = MeanAction(model.policy).eval()
+    start = tunnels.load(tunnel).sample_spawn(np.random.default_rng(seed), "test")
+    env = BeeTunnelEnv(tunnels=tunnel)
+    obs, info = env.reset(seed=0, options={"tunnel": tunnel, "position": start})
+    traj = [info["position"]]
+    while True:
+        with torch.no_grad():
+            a = np.clip(net(torch.as_tensor(obs[None])).numpy()[0], -1, 1)
+        obs, _, term, trunc, info = env.step(a)
+        traj.append(info["position"])
+        if term or trunc:
+            return np.array(traj), info["outcome"]
+
+
+def test_lockstep_over_mavlink_and_zenoh_reproduces_the_env(tmp_path: Path, agent: Path) -> None:
+    stack = Stack(tmp_path, "--tunnel", "basic", "--lockstep", "--start", "air", "--seed", "3")
+    try:
+        fly = stack.fly(agent)
+        assert fly.wait(180) in (0, 1), fly.stderr.read()
+        res = json.loads(stack.result.read_text())
+    finally:
+        stack.stop()
+    expected, outcome = in_process_trajectory(agent, "basic", 3)
+    flown = np.array(res["trajectory"])
+    assert res["outcome"] == outcome and res["lost_frames"] == 0
+    assert len(flown) == len(expected)
+    # the only difference: setpoints cross MAVLink as float32
+    assert np.abs(flown - expected).max() < 1e-3
+
+
+def wait_for(cond, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+def test_killing_the_policy_stops_the_vehicle_and_the_sim_keeps_answering(
+        tmp_path: Path, agent: Path) -> None:
+    from pymavlink import mavutil
+
+    # 20 m wide and empty: whatever the last setpoint was, 3 s of it hit nothing
+    hall = str(tunnels.save(tunnels.from_dict({
+        "name": "hall", "geometry": {"wall_height": 3.0, "flight_height": 1.5, "goal_x": 20.0,
+                                     "bounds_x": [-7.0, 27.0]},
+        "walls": {"port": [[-5.0, -10.0], [25.0, -10.0]],
+                  "starboard": [[-5.0, 10.0], [25.0, 10.0]]},
+        "spawn": {"train": {"x": [-5.0, -1.0], "y": [-1.0, 1.0]},
+                  "test": {"x": [-4.0, -3.0], "y": [-0.5, 0.5]}}}), tmp_path / "hall.toml"))
+    stack = Stack(tmp_path, "--tunnel", hall, "--speedup", "2", "--start", "air")
+    gcs = None
+    try:
+        fly = stack.fly(agent, tunnel=hall)
+        gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{stack.mav}", source_system=255)
+        assert gcs.wait_heartbeat(timeout=60)
+        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                  mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50_000,
+                                  0, 0, 0, 0, 0)
+
+        def speed() -> float:
+            m = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+            return float(np.hypot(m.vx, m.vy)) if m else 0.0
+
+        wait_for(lambda: speed() > 0.8, 90, "the agent to fly")
+        fly.send_signal(signal.SIGKILL)
+        fly.wait(10)
+        killed_ms = None
+        while (m := gcs.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None \
+                or killed_ms is None:  # drain what queued up: the latest sample is "now"
+            if m is not None:
+                killed_ms = m.time_boot_ms
+        while True:  # GUID_TIMEOUT is 3 s of sim time, then it brakes from ~2 m/s
+            m = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+            assert m is not None, "the sim stopped answering"
+            if np.hypot(m.vx, m.vy) < 0.2:
+                break
+            assert m.time_boot_ms - killed_ms < 5_000, "still moving 5 s after the kill"
+        stopped_ms = m.time_boot_ms
+        assert stopped_ms - killed_ms >= 2_000  # it kept the last setpoint until the timeout
+        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                  mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0,
+                                  0, 0)
+        ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        assert stack.sim.poll() is None
+    finally:
+        if gcs is not None:
+            gcs.close()
+        stack.stop()
+
+
+def test_killing_the_sim_makes_fly_exit_with_a_clear_message(tmp_path: Path,
+                                                            agent: Path) -> None:
+    stack = Stack(tmp_path, "--tunnel", "empty", "--speedup", "1", "--start", "air")
+    try:
+        fly = stack.fly(agent, tunnel="empty")
+        time.sleep(1.0)
+        wait_for(lambda: fly.poll() is not None or _flying(stack), 90, "the flight to start")
+        stack.sim.send_signal(signal.SIGKILL)
+        stack.sim.wait(10)
+        code = fly.wait(30)
+        err = stack.seen + fly.stderr.read()
+    finally:
+        stack.stop()
+    assert code == 4
+    assert "bee-sitl fly: error: lost the autopilot" in err
+    assert "Traceback" not in err
+
+
+def _flying(stack: Stack) -> bool:
+    """fly prints a progress line every 20 frames on stderr; read what is there so far."""
+    fd = stack.fly_proc.stderr.fileno()
+    os.set_blocking(fd, False)
+    try:
+        chunk = os.read(fd, 65536).decode(errors="replace")
+    except BlockingIOError:
+        chunk = ""
+    finally:
+        os.set_blocking(fd, True)
+    stack.seen = getattr(stack, "seen", "") + chunk
+    return "frames=" in stack.seen
+
+
+def test_sitl_script_flies_reports_and_leaves_no_process(tmp_path: Path) -> None:
+    script = Path(__file__).resolve().parents[1] / "scripts" / "sitl.py"
+    res = subprocess.run([sys.executable, str(script), "--lockstep", "--start", "air",
+                          "--tunnel", "basic", "--seed", "4", "--vehicle", "t4", "--out",
+                          str(tmp_path)],
+                         capture_output=True, text=True, timeout=200)
+    assert res.returncode in (0, 1), res.stderr
+    assert "outcome: " in res.stdout and "min clearance" in res.stdout
+    assert (tmp_path / "sitl_basic.png").is_file()
+    children = subprocess.run(["pgrep", "-f", "bee_sitl.cli (sim|fly) .*--vehicle t4"],
+                              capture_output=True, text=True)
+    assert children.stdout.strip() == ""
+
+
+def test_sitl_ctrl_c_ends_every_child(tmp_path: Path) -> None:
+    script = Path(__file__).resolve().parents[1] / "scripts" / "sitl.py"
+    p = subprocess.Popen([sys.executable, str(script), "--speedup", "1", "--tunnel", "empty",
+                          "--vehicle", "t77", "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: subprocess.run(["pgrep", "-f", "bee_sitl.cli fly .*--vehicle t77"],
+                                        capture_output=True).returncode == 0, 60, "fly")
+        time.sleep(3.0)
+        p.send_signal(signal.SIGINT)
+        code = p.wait(30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert code == 130
+    assert "interrupted" in p.stderr.read()
+    left = subprocess.run(["pgrep", "-f", "bee_sitl.cli (sim|fly) .*--vehicle t77"],
+                          capture_output=True, text=True)
+    assert left.stdout.strip() == ""
