@@ -24,7 +24,9 @@ demo: $(STAMP)
 	mkdir -p figures
 	$(BIN)/bee-sitl render --tunnel basic --pose -3,0.4,-1.5,0 --velocity 1.5,0.3,0 \
 		--out figures/frame.npz --png figures/frame.png
-	$(BIN)/python scripts/sitl.py --tunnel three --out figures
+	mkdir -p runs
+	$(BIN)/python scripts/sitl.py --tunnel three --record runs/demo.mcap --out figures
+	$(BIN)/bee-sitl analyse runs/demo.mcap --out figures
 
 test: $(STAMP)
 	$(BIN)/ruff check .
@@ -42,6 +44,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/airframe.py
 	$(BIN)/python benchmarks/env.py
 	$(BIN)/python benchmarks/sitl.py
+	$(BIN)/python benchmarks/analyse.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

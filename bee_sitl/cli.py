@@ -82,6 +82,30 @@ def _parser() -> argparse.ArgumentParser:
     fl.add_argument("--zenoh-connect", action="append", help=f"endpoint ({DEFAULT_ENDPOINT})")
     fl.add_argument("--signing-key", help="MAVLink 2 signing passphrase")
     fl.add_argument("--result", help="write the outcome and trajectory as JSON here")
+
+    rc = sub.add_parser("record", help="record Zenoh flow frames, state and commands to MCAP")
+    rc.add_argument("--out", required=True, help="the .mcap file to write")
+    rc.add_argument("--key", default="bee/**", help="Zenoh key expression (bee/**)")
+    rc.add_argument("--zenoh-connect", action="append", help=f"endpoint ({DEFAULT_ENDPOINT})")
+    rc.add_argument("--duration", type=float, help="wall seconds, then stop (default: Ctrl-C)")
+    rc.add_argument("--quiet", action="store_true", help="no progress line")
+
+    an = sub.add_parser("analyse", help="SHAP attention of each agent on a recorded flight")
+    an.add_argument("recording", help="an .mcap file from `bee-sitl record` / sitl.py --record")
+    an.add_argument("--policy", action="append", default=[],
+                    help="a checkpoint; give it once per agent (default: the shipped four)")
+    an.add_argument("--out", default="figures", help="output folder (figures/)")
+    an.add_argument("--background", type=int, help="background frames (default: 10 %%)")
+    an.add_argument("--sigma", type=float, default=1.0, help="Gaussian smoothing, px (1)")
+    an.add_argument("--edge-px", type=int, default=1,
+                    help="pixels within this of a flow edge count as the discontinuity (1)")
+    an.add_argument("--tunnel", help="tunnel of the recording (default: from its state)")
+    an.add_argument("--seed", type=int, default=0, help="draws the background frames")
+    an.add_argument("--jobs", type=int, help="agents explained at once (default: cores)")
+    an.add_argument("--no-animation", action="store_true", help="skip the GIF")
+    an.add_argument("--engine", choices=("batched", "shap"), default="batched",
+                    help="batched: DeepExplainer's rules in batches, checked against shap to "
+                         "1e-6, ~5x faster (default); shap: shap.DeepExplainer itself")
     return p
 
 
@@ -116,6 +140,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.policy is None:
                 args.policy = str(_default_policy())
             return fly_run(args)
+        elif args.command == "record":
+            from .recorder import run as record_run
+
+            return record_run(args.out, args.key, args.zenoh_connect, args.quiet, args.duration)
+        elif args.command == "analyse":
+            _analyse(args)
         elif args.command == "eval":
             _eval(args)
         elif args.command == "plot":
@@ -183,6 +213,25 @@ def _sim(args: argparse.Namespace) -> int:
                      camera=CameraConfig(width=w, height=h, log_magnitude=args.log_magnitude),
                      duration=args.duration, signing_key=key, stats=args.stats)
     return run(opt, progress=not args.quiet)
+
+
+def _analyse(args: argparse.Namespace) -> None:
+    from .analyse import run as analyse_run
+    from .checkpoint import shipped_agents
+
+    policies = args.policy or [str(p) for p in shipped_agents()]
+    res = analyse_run(args.recording, policies, out=args.out, background=args.background,
+                      sigma=args.sigma, seed=args.seed, jobs=args.jobs, tunnel=args.tunnel,
+                      edge_px=args.edge_px, animate=not args.no_animation,
+                      engine=args.engine)
+    f = res["finding"]
+    print(f"{res['frames']} frames of {res['tunnel']}, {len(policies)} agents, "
+          f"background {res['background']}")
+    for name, v in f.items():
+        if isinstance(v, dict) and "edge_ratio" in v:
+            print(f"  {name:<8} attention on flow edges / elsewhere {v['edge_ratio']:6.2f}   "
+                  f"corr(attention, |flow|) {v['magnitude_corr']:+.2f}")
+    print("wrote " + ", ".join(res["written"]))
 
 
 def _eval(args: argparse.Namespace) -> None:

@@ -66,13 +66,17 @@ def encode_json(message: dict[str, Any]) -> bytes:
 
 
 def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = None) -> Any:
-    """Peer mode, no multicast scouting, explicit loopback endpoints: no router needed."""
+    """Peer mode, no multicast scouting, explicit loopback endpoints: no router needed.
+
+    A peer that connects also listens on a free loopback port, so peers that learn of each
+    other through the sim (gossip) connect directly: the recorder hears fly's commands.
+    """
     import zenoh
 
     cfg = zenoh.Config()
     cfg.insert_json5("mode", '"peer"')
     cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
+    cfg.insert_json5("listen/endpoints", json.dumps(list(listen or ["tcp/127.0.0.1:0"])))
     cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
     return cfg
 

@@ -18,6 +18,17 @@ COLUMNS = ("success_rate", "crash_rate", "out_of_bounds_rate", "timeout_rate",
            "mean_time_to_goal", "mean_centring", "min_clearance", "mean_progress")
 
 
+def strict_json(obj: Any) -> Any:
+    """The same structure with inf/nan as null, so strict JSON readers accept the file."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def table(summary: dict[str, dict[str, float]]) -> str:
     """A plain-text table, one row per tunnel and a final 'all' row."""
     head = f"{'tunnel':<10}{'n':>4}  {'success':>8}{'crash':>7}{'oob':>6}{'timeout':>8}" \
@@ -63,7 +74,7 @@ def write_eval(out: Path, result: dict[str, Any], eps: list[Episode]) -> None:
     from . import plots
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "eval.json").write_text(json.dumps(result, indent=2, allow_nan=True))
+    (out / "eval.json").write_text(json.dumps(strict_json(result), indent=2, allow_nan=False))
     np.savez_compressed(
         out / "trajectories.npz",
         **{f"{e.tunnel}_{i:03d}": e.trajectory for i, e in enumerate(eps)},

@@ -31,6 +31,7 @@ from vehicle.autopilot import Autopilot
 from .camera import CameraConfig, FlowCamera
 from .frames import DEFAULT_ENDPOINT, FlowFrame, encode_json, key, zenoh_config
 
+FREE_RUN_SPEEDUP = 10.0  # lockstep outside setpoint following (take-off, landing, idle)
 RESEND_PERIOD = 0.2  # s of wall time between re-sends of a frame nobody has answered yet
 STALL_AFTER = 3.0  # s of wall time without a setpoint before lockstep lets time run again
 
@@ -96,7 +97,8 @@ class Sim:
         self.flow_pub.put(self.frame[0], attachment=self.frame[1])
         self.published_at = time.monotonic()
         self.state_pub.put(encode_json({
-            "seq": self.seq, "t": s.t, "position": s.position.tolist(),
+            "seq": self.seq, "t": s.t, "tunnel": self.world.name,
+            "position": s.position.tolist(),
             "velocity": s.velocity.tolist(), "euler": s.euler.tolist(), "armed": s.armed,
             "mode": self.autopilot.mode, "phase": s.phase, "crashed": self.crashed}))
 
@@ -142,11 +144,14 @@ class Sim:
     def run(self, progress: bool = True) -> int:
         dt = self.quad.control_period
         self.publish()
-        wall0, sim0 = time.monotonic(), self.quad.state.t
+        sim0 = self.quad.state.t
+        pace_wall, pace_sim = time.monotonic(), sim0  # where wall-clock pacing counts from
         last_print = 0.0
         while not self.stopping and self.quad.state.t - sim0 < self.opt.duration:
             t_wall = time.monotonic()  # a control period's wall time, waiting included
+            speedup = self.opt.speedup
             if self.opt.lockstep:
+                speedup = FREE_RUN_SPEEDUP
                 if self.autopilot.following_setpoints:
                     answered = self._setpoints()
                     # the frame just published is what the next setpoint answers
@@ -154,8 +159,9 @@ class Sim:
                         break
                     if answered == 0:  # the episode starts with the first setpoint
                         t_wall = time.monotonic()
-            else:
-                ahead = (self.quad.state.t - sim0) / self.opt.speedup - (time.monotonic() - wall0)
+                    pace_wall, pace_sim = time.monotonic(), self.quad.state.t
+            if not (self.opt.lockstep and self.autopilot.following_setpoints):
+                ahead = (self.quad.state.t - pace_sim) / speedup - (time.monotonic() - pace_wall)
                 if ahead > 0:
                     seen = self._setpoints()
                     self.autopilot.wait(min(ahead, dt))

@@ -64,6 +64,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--start", choices=("ground", "air"), default="ground",
                     help="take off from the floor (default) or start hovering at the spawn")
     ap.add_argument("--vehicle", default="1", help="Zenoh keys bee/<vehicle>/... (1)")
+    ap.add_argument("--record", help="also record the flight (frames, state, commands) to MCAP")
     ap.add_argument("--out", default=str(FIGURES), help="folder for the trajectory figure")
     ap.add_argument("--timeout", type=float, default=600.0, help="wall seconds before giving up")
     return ap
@@ -110,6 +111,10 @@ def main(argv: list[str] | None = None) -> int:
                               args.vehicle, "--size",
                               f"{cam['width']}x{cam['height']}", "--quiet", *timing]
                              + (["--log-magnitude"] if cam.get("log_magnitude") else []))
+        recorder = None
+        if args.record:
+            recorder = children.start([*py, "record", "--out", args.record, "--zenoh-connect",
+                                       endpoint, "--key", f"bee/{args.vehicle}/**", "--quiet"])
         fly = children.start([*py, "fly", "--policy", policy, "--mavlink",
                               f"tcp:127.0.0.1:{mav}", "--tunnel", args.tunnel,
                               "--zenoh-connect", endpoint, "--vehicle", args.vehicle,
@@ -126,6 +131,9 @@ def main(argv: list[str] | None = None) -> int:
                 break
             time.sleep(0.1)
         code = fly.returncode if fly.returncode is not None else 1
+        if recorder is not None:  # let it write its last chunk and summary
+            recorder.terminate()
+            recorder.wait(30)
         if result_file.stat().st_size:
             res = json.loads(result_file.read_text())
             report(world, res, Path(args.out), args)

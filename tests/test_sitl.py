@@ -197,13 +197,23 @@ def _flying(stack: Stack) -> bool:
 
 def test_sitl_script_flies_reports_and_leaves_no_process(tmp_path: Path) -> None:
     script = Path(__file__).resolve().parents[1] / "scripts" / "sitl.py"
+    mcap = tmp_path / "run.mcap"
     res = subprocess.run([sys.executable, str(script), "--lockstep", "--start", "air",
                           "--tunnel", "basic", "--seed", "4", "--vehicle", "t4", "--out",
-                          str(tmp_path)],
+                          str(tmp_path), "--record", str(mcap)],
                          capture_output=True, text=True, timeout=200)
     assert res.returncode in (0, 1), res.stderr
     assert "outcome: " in res.stdout and "min clearance" in res.stdout
     assert (tmp_path / "sitl_basic.png").is_file()
+    # the recorder got every frame at the lockstep maximum rate, and each command
+    from bee_sitl.recording import read
+
+    rec = read(mcap)
+    answered = int(res.stdout.split("frames ")[1].split()[0])
+    assert rec.cut is None and rec.lost == 0
+    assert len(rec.commands) == answered and {c["seq"] for c in rec.commands} <= \
+        {f.seq for f in rec.frames}
+    assert "0 frames lost" in res.stderr
     children = subprocess.run(["pgrep", "-f", "bee_sitl.cli (sim|fly) .*--vehicle t4"],
                               capture_output=True, text=True)
     assert children.stdout.strip() == ""

@@ -1,0 +1,114 @@
+"""`bee-sitl analyse`: a recorded flight, explained by each agent, as the paper's figures.
+
+Reads the MCAP recording, keeps the frames the onboard policy acted on (those a command
+answered; all airborne frames if no commands were recorded), checks every checkpoint against
+the recording's camera, explains the frames with SHAP for **each** agent separately
+(bee_sitl.attention), and writes the paper's figures, an animation and the finding as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .checkpoint import read_meta
+from .recording import Recording, read
+from .report import strict_json
+
+
+def flown_frames(rec: Recording) -> list[int]:
+    """Indices of the frames the policy answered (the trajectory the paper explains)."""
+    answered = {c["seq"] for c in rec.commands}
+    if answered:
+        return [i for i, f in enumerate(rec.frames) if f.seq in answered]
+    return [i for i, f in enumerate(rec.frames) if f.position[2] < -0.5]
+
+
+def check_policies(policies: list[str], obs_shape: tuple[int, int, int], where: str) -> None:
+    """Every checkpoint must have been trained on frames of this size and channel count."""
+    c, h, w = obs_shape
+    for p in policies:
+        meta = read_meta(p)
+        cam, stack = meta["env"]["camera"], int(meta["env"].get("frame_stack", 1))
+        if (cam["width"], cam["height"], 3 * stack) != (w, h, c):
+            raise ValueError(
+                f"{p}: trained on {cam['width']}x{cam['height']} frames with {3 * stack} "
+                f"channels, but {where} has {w}x{h} with {c}; analyse it with agents trained "
+                "on this camera (or record with theirs)")
+
+
+def pick_frame(rec: Recording, idx: list[int], tunnel: Any) -> int:
+    """The paper's example frame: a column ahead, in view, closest to 3 m away."""
+    import tunnels
+
+    best, best_err = None, math.inf
+    for i in idx:
+        f = rec.frames[i]
+        for c in tunnel.columns:
+            dx, dy = c.x - f.position[0], c.y - f.position[1]
+            azimuth = math.atan2(dy, dx) - f.euler[2]
+            d = math.hypot(dx, dy)
+            if dx > 0 and abs(azimuth) < math.radians(45) and abs(d - 3.0) < best_err:
+                best, best_err = i, abs(d - 3.0)
+    if best is None:  # no column comes into view: the closest approach to anything
+        best = min(idx, key=lambda i: tunnels.nearest(tunnel, rec.frames[i].position, False)[0])
+    return best
+
+
+def run(recording: str, policies: list[str], out: str = "figures", background: int | None = None,
+        sigma: float = 1.0, seed: int = 0, jobs: int | None = None, tunnel: str | None = None,
+        edge_px: int = 1, animate: bool = True, engine: str = "batched") -> dict[str, Any]:
+    import tunnels
+
+    from . import attention, attention_plots, plots
+
+    if not policies:
+        raise ValueError("no --policy given; pass the four agents, e.g. --policy a.zip "
+                         "--policy b.zip ...")
+    rec = read(recording)
+    if rec.cut:
+        print(f"analyse: {recording}: {rec.cut}; analysing the complete frames", file=sys.stderr)
+    idx = flown_frames(rec)
+    if not idx:
+        raise ValueError(f"{recording}: no flown frames in this recording")
+    obs = np.stack([rec.frames[i].obs for i in idx])
+    check_policies(policies, obs.shape[1:], recording)
+    world = tunnels.load(tunnel or rec.tunnel or "basic")
+    n_bg = background or max(1, round(0.1 * len(idx)))
+    res = attention.analyse_agents(policies, obs, background=n_bg, sigma=sigma, seed=seed,
+                                   jobs=jobs, engine=engine)
+    maps, mean = res["maps"], res["mean"]
+    finding = attention.finding(maps, mean, obs, k=edge_px)
+    outdir = Path(out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    k = pick_frame(rec, idx, world)
+    j = idx.index(k)
+    f = rec.frames[k]
+    pose = np.array([*f.position, f.euler[2]])
+    fov = float(read_meta(policies[0])["env"]["camera"]["fov_deg"])
+    path_so_far = np.array([rec.frames[i].position[:2] for i in idx[:j + 1]])
+    written = [plots.save(attention_plots.paper_figure(world, pose, obs[j], mean[j], fov,
+                                                      trajectory=path_so_far),
+                          outdir / "attention_frame.png"),
+               plots.save(attention_plots.agents_figure(maps[:, j], obs[j]),
+                          outdir / "attention_agents.png")]
+    if animate:
+        poses = np.array([[*rec.frames[i].position, rec.frames[i].euler[2]] for i in idx])
+        gif = outdir / "attention.gif"
+        attention_plots.animation(gif, world, poses, obs, mean, fov_deg=fov)
+        written.append(gif)
+    result = {"recording": str(recording), "tunnel": world.name, "frames": len(idx),
+              "background": n_bg, "sigma_px": sigma, "edge_px": edge_px, "engine": engine,
+              "additivity_error": [float(e) for e in res["additivity_error"]],
+              "policies": [str(p) for p in policies], "example_frame_seq": int(f.seq),
+              "cut": rec.cut, "finding": finding}
+    (outdir / "attention.json").write_text(json.dumps(strict_json(result), indent=2,
+                                                      allow_nan=False))
+    written.append(outdir / "attention.json")
+    result["written"] = [str(w) for w in written]
+    return result

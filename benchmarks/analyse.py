@@ -1,0 +1,102 @@
+"""SHAP analysis wall time: a 600-frame flight explained by the four shipped agents, 2 cores.
+
+Run: python benchmarks/analyse.py [--frames N] [--jobs J] [--engine batched|shap]
+                                  [--figures DIR]
+Target: <= 60 s for 600 frames, background 10 % of them, four agents (agent0..3), 2 cores.
+The frames come from flying the in-process env (tunnel "basic", test spawns) with agent 0's
+deterministic policy, episode after episode, until there are enough; the flight is timed
+separately. Prints the seconds, the additivity check and the finding's numbers (as JSON).
+--figures also writes the paper's figure, the per-agent figure and the animation.
+
+Measured on the 2-core machine: 24.4 s with the default engine (worker start-up included),
+107.9 s with --engine shap (shap.DeepExplainer itself; the same values to ≈ 1e-7).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np
+
+
+def fly(n_frames: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(N, C, H, W) observations and (N, 4) poses (x, y, z, yaw) of agent 0's flights."""
+    from bee_sitl.checkpoint import load_policy, shipped_agents
+    from bee_sitl.env import BeeTunnelEnv
+    from bee_sitl.evaluate import policy_actor
+
+    act = policy_actor(load_policy(shipped_agents()[0])[0])
+    env = BeeTunnelEnv(tunnels="basic", spawn="test")
+    obs_list, poses = [], []
+    episode = 0
+    while len(obs_list) < n_frames:
+        obs, _ = env.reset(seed=seed + episode)
+        episode += 1
+        done = False
+        while not done and len(obs_list) < n_frames:
+            s = env.quad.state
+            obs_list.append(obs)
+            poses.append([*s.position, s.euler[2]])
+            obs, _, term, trunc, _ = env.step(act(obs[None])[0])
+            done = term or trunc
+    return np.stack(obs_list), np.array(poses)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=600)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--engine", default="batched", choices=("batched", "shap"))
+    ap.add_argument("--sigma", type=float, default=1.0)
+    ap.add_argument("--figures", help="folder for the figures and the GIF (default: none)")
+    args = ap.parse_args()
+
+    from bee_sitl import attention
+    from bee_sitl.checkpoint import shipped_agents
+
+    t0 = time.perf_counter()
+    obs, poses = fly(args.frames)
+    t_fly = time.perf_counter() - t0
+    agents = shipped_agents()
+    t0 = time.perf_counter()
+    res = attention.analyse_agents(agents, obs, background=0.1, sigma=args.sigma, seed=0,
+                                   jobs=args.jobs, engine=args.engine, progress=False)
+    t_shap = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    found = attention.finding(res["maps"], res["mean"], obs, k=1)
+    t_find = time.perf_counter() - t0
+    print(f"flight: {len(obs)} frames in {t_fly:.1f} s")
+    print(f"SHAP ({args.engine}, {len(agents)} agents, background {len(res['background'])}, "
+          f"jobs {args.jobs}): {t_shap:.1f} s (target <= 60 s for 600 frames)")
+    print(f"finding: {t_find:.2f} s; additivity error max {res['additivity_error'].max():.1e}")
+    print("channel share of |SHAP| (|flow|, u-dir, v-dir) per agent:",
+          np.round(res["channel_share"], 3).tolist())
+    print("output share of |SHAP| (forward, lateral) per agent:",
+          np.round(res["output_share"], 3).tolist())
+    print(json.dumps(found, indent=2))
+    if args.figures:
+        import tunnels
+        from bee_sitl import attention_plots, plots
+
+        world = tunnels.load("basic")
+        fov = 120.0
+        j = int(np.argmax(poses[:, 0] > 10.0))  # first flight, 2.5 m before a column
+        t0 = time.perf_counter()
+        plots.save(attention_plots.paper_figure(world, poses[j], obs[j], res["mean"][j], fov,
+                                                trajectory=poses[:j + 1]),
+                   f"{args.figures}/attention_frame.png")
+        plots.save(attention_plots.agents_figure(res["maps"][:, j], obs[j]),
+                   f"{args.figures}/attention_agents.png")
+        attention_plots.animation(f"{args.figures}/attention.gif", world, poses, obs,
+                                  res["mean"])
+        print(f"figures in {args.figures} ({time.perf_counter() - t0:.1f} s)")
+
+
+if __name__ == "__main__":
+    main()

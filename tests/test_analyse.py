@@ -1,0 +1,71 @@
+"""`bee-sitl analyse` on a small recording: checks, figures, the finding as JSON."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bee_sitl.checkpoint import shipped_agents
+from bee_sitl.cli import main
+from bee_sitl.env import BeeTunnelEnv
+from bee_sitl.evaluate import policy_actor
+from bee_sitl.frames import FlowFrame, encode_json
+from bee_sitl.recorder import Recorder
+
+
+def record_flight(path: Path, steps: int, size: tuple[int, int] = (80, 60)) -> Path:
+    """A recording as the sim + fly would write it, of an in-process flight of agent 0."""
+    from stable_baselines3 import PPO
+
+    agent = policy_actor(PPO.load(str(shipped_agents()[0]), device="cpu"))
+
+    def act(o: np.ndarray) -> np.ndarray:  # the agents only see 80x60; elsewhere hover
+        return agent(o) if o.shape[-2:] == (60, 80) else np.zeros((len(o), 2), np.float32)
+
+    env = BeeTunnelEnv(tunnels="basic", spawn="test", camera={"width": size[0],
+                                                              "height": size[1]})
+    obs, _ = env.reset(seed=2)
+    rec = Recorder(path)
+    for k in range(steps):
+        s = env.quad.state
+        payload, att = FlowFrame(k, s.t, s.position, s.velocity, s.euler, obs).encode()
+        rec.write("bee/1/flow", payload, att)
+        rec.write("bee/1/state", encode_json({"seq": k, "t": s.t, "tunnel": "basic"}), None)
+        a = act(obs[None])[0]
+        rec.write("bee/1/command", encode_json({"seq": k, "t": s.t, "action": a.tolist()}),
+                  None)
+        obs, *_ = env.step(a)
+    rec.close()
+    return path
+
+
+def test_mismatched_checkpoint_is_a_clear_error(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture) -> None:
+    rec = record_flight(tmp_path / "big.mcap", 3, size=(320, 240))
+    agent = str(shipped_agents()[0])
+    assert main(["analyse", str(rec), "--policy", agent, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"bee-sitl analyse: error: {agent}: trained on 80x60 frames with 3 channels, "
+                   f"but {rec} has 320x240 with 3; analyse it with agents trained on this "
+                   "camera (or record with theirs)")
+
+
+@pytest.mark.slow
+def test_analyse_writes_the_papers_figures_and_the_finding(tmp_path: Path) -> None:
+    rec = record_flight(tmp_path / "run.mcap", 40)
+    agents = [str(p) for p in shipped_agents()[:2]]
+    out = tmp_path / "fig"
+    assert main(["analyse", str(rec), "--policy", agents[0], "--policy", agents[1],
+                 "--out", str(out), "--background", "4", "--jobs", "1"]) == 0
+    res = json.loads((out / "attention.json").read_text())
+    assert res["frames"] == 40 and res["background"] == 4 and res["tunnel"] == "basic"
+    assert max(res["additivity_error"]) < 1e-4
+    f = res["finding"]
+    for who in ("agent0", "agent1", "mean"):
+        assert np.isfinite(f[who]["edge_ratio"]) and -1 <= f[who]["magnitude_corr"] <= 1
+    assert f["agent0"] != f["agent1"]  # two agents, explained separately
+    for name in ("attention_frame.png", "attention_agents.png", "attention.gif"):
+        assert (out / name).stat().st_size > 5_000
