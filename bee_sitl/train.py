@@ -125,8 +125,14 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
 
 
 def _command() -> str:
-    return "bee-sitl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) \
-        if Path(sys.argv[0]).name in ("bee-sitl", "train.py") else "python -m bee_sitl.train"
+    """The command line that trained this checkpoint, as the user typed it."""
+    args = " ".join(shlex.quote(a) for a in sys.argv[1:])
+    name = Path(sys.argv[0]).name
+    if name == "bee-sitl":
+        return f"bee-sitl {args}"
+    if name == "train.py":
+        return f"python scripts/train.py {args}"
+    return "bee_sitl.train.train_agent(...) called from Python"
 
 
 def _worker(cfg: TrainConfig, agent: int, queue: Any) -> None:
