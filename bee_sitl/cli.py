@@ -196,16 +196,15 @@ def _default_policy() -> Path:
 
 
 def _sim(args: argparse.Namespace) -> int:
-    import hashlib
-
     from .camera import CameraConfig
+    from .fly import signing_key
     from .render import parse_size
     from .sim import SimOptions, run
 
     if args.speedup <= 0:
         raise ValueError(f"--speedup {args.speedup}: must be positive")
     w, h = parse_size(args.size)
-    key = hashlib.sha256(args.signing_key.encode()).digest() if args.signing_key else None
+    key = signing_key(args.signing_key) if args.signing_key else None
     opt = SimOptions(tunnel=args.tunnel, mavlink=args.mavlink, lockstep=args.lockstep,
                      speedup=args.speedup, vehicle=args.vehicle,
                      listen=tuple(args.zenoh_listen or [DEFAULT_ENDPOINT]), start=args.start,

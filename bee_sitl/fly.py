@@ -9,6 +9,7 @@ flies the same task here as in training.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import queue
 import sys
@@ -26,6 +27,11 @@ VELOCITY_ONLY = 0x0DC7  # ignore position, acceleration, yaw and yaw rate (ArduP
 GUIDED = 4  # ArduCopter custom mode numbers
 LAND = 9
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_CONNECT, EXIT_LINK = 0, 1, 2, 3, 4
+
+
+def signing_key(passphrase: str) -> bytes:
+    """The 32-byte MAVLink 2 signing key of a passphrase (SHA-256, as MAVProxy's `signing`)."""
+    return hashlib.sha256(passphrase.encode()).digest()
 
 
 class FlyError(RuntimeError):
@@ -67,12 +73,12 @@ class Link:
                     raise FlyError(f"--mavlink {url}: cannot connect ({exc}); is the autopilot "
                                    "(bee-sitl sim) running there?", EXIT_CONNECT) from None
                 time.sleep(0.2)
-        if signing_key:
-            self.conn.setup_signing(signing_key, sign_outgoing=True)
         hb = self.conn.wait_heartbeat(timeout=max(deadline - time.monotonic(), 1.0))
         if hb is None:
             raise FlyError(f"--mavlink {url}: no heartbeat in {timeout:g} s; is the autopilot "
                            "running and talking MAVLink there?", EXIT_CONNECT)
+        if signing_key:  # after the heartbeat: pymavlink rebuilds its codec on MAVLink 2
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.last_heartbeat = time.monotonic()
         self.armed = bool(hb.base_mode & 128)
         self.mode = hb.custom_mode
@@ -144,8 +150,11 @@ class Link:
     def prepare(self, height: float) -> None:
         """GUIDED, armed, and airborne at height (takeoff only if on the ground)."""
         mavlink = self.mavutil.mavlink
-        self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                     GUIDED)
+        ack = self.command(mavlink.MAV_CMD_DO_SET_MODE,
+                           mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
+        if ack is None:
+            raise FlyError("the autopilot did not answer DO_SET_MODE; if it requires MAVLink "
+                           "signing, give --signing-key", EXIT_CONNECT)
         self.wait_for(lambda: self.mode == GUIDED, 10.0, "GUIDED mode")
         if not self.armed:
             result = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -285,7 +294,7 @@ def fly(policy: str | Path, mavlink: str, tunnel: str = "basic", vehicle: str = 
 
 def run(args: Any) -> int:
     """CLI body: one line of outcome, JSON to --result, exit status by outcome."""
-    key_bytes = args.signing_key.encode() if getattr(args, "signing_key", None) else None
+    key_bytes = signing_key(args.signing_key) if getattr(args, "signing_key", None) else None
     try:
         res = fly(args.policy, args.mavlink, tunnel=args.tunnel, vehicle=args.vehicle,
                   connect=args.zenoh_connect, signing_key=key_bytes)

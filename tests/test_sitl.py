@@ -44,11 +44,11 @@ class Stack:
         self.procs.append(p)
         return p
 
-    def fly(self, policy: Path, tunnel: str = "basic") -> subprocess.Popen:
+    def fly(self, policy: Path, tunnel: str = "basic", *extra: str) -> subprocess.Popen:
         self.fly_proc = self._start([*PY, "fly", "--policy", str(policy), "--mavlink",
                                      f"tcp:127.0.0.1:{self.mav}", "--tunnel", tunnel,
                                      "--zenoh-connect", self.endpoint, "--result",
-                                     str(self.result)])
+                                     str(self.result), *extra])
         return self.fly_proc
 
     def stop(self) -> None:
@@ -239,3 +239,19 @@ def test_sitl_ctrl_c_ends_every_child(tmp_path: Path) -> None:
     left = subprocess.run(["pgrep", "-f", "bee_sitl.cli (sim|fly) .*--vehicle t77"],
                           capture_output=True, text=True)
     assert left.stdout.strip() == ""
+
+
+def test_signed_link_flies_and_an_unsigned_client_is_refused(tmp_path: Path, agent: Path) -> None:
+    stack = Stack(tmp_path, "--tunnel", "basic", "--lockstep", "--start", "air",
+                  "--signing-key", "hive-secret")
+    try:
+        unsigned = stack.fly(agent)
+        assert unsigned.wait(60) == 3
+        assert "did not answer DO_SET_MODE; if it requires MAVLink signing" in \
+            unsigned.stderr.read()
+        signed = stack.fly(agent, "basic", "--signing-key", "hive-secret")
+        assert signed.wait(120) in (0, 1)
+        res = json.loads(stack.result.read_text())
+        assert res["frames"] > 100 and res["outcome"] in ("success", "crash")
+    finally:
+        stack.stop()
