@@ -56,20 +56,6 @@ def read_meta(ckpt: str | Path) -> dict[str, Any]:
     return meta
 
 
-def check_camera(meta: dict[str, Any], camera: dict[str, Any], where: str) -> None:
-    """Fail clearly if a checkpoint's camera differs from the one its inputs come from."""
-    trained = meta["env"]["camera"]
-    keys = ("width", "height", "fov_deg", "log_magnitude", "angular")
-    diff = [f"{k} {trained.get(k)} (trained) vs {camera.get(k)} ({where})"
-            for k in keys if trained.get(k) != camera.get(k)]
-    stack = meta["env"].get("frame_stack", 1)
-    if camera.get("frame_stack", stack) != stack:
-        diff.append(f"frame_stack {stack} (trained) vs {camera.get('frame_stack')} ({where})")
-    if diff:
-        raise ValueError(f"checkpoint {meta.get('path', '?')}: camera mismatch: "
-                         + "; ".join(diff) + "; use a checkpoint trained on this camera")
-
-
 def shipped_agents() -> list[Path]:
     """The pretrained agents inside the package, sorted."""
     folder = resources.files("bee_sitl") / SHIPPED

@@ -147,13 +147,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def report(world: Any, res: dict[str, Any], out: Path, args: argparse.Namespace) -> None:
-    import tunnels
-
     from . import plots
-    from .evaluate import Episode
+    from .evaluate import Episode, min_clearance
 
     traj = np.array(res["trajectory"]) if res["trajectory"] else np.zeros((0, 3))
-    clearance = min((tunnels.nearest(world, p, floor=False)[0] for p in traj), default=np.nan)
+    clearance = min_clearance(world, traj) if len(traj) else float("nan")
     print(f"outcome: {res['outcome']}  time {res['time']:.2f} s  min clearance "
           f"{clearance:.2f} m  frames {res['frames']} ({res['lost_frames']} lost)")
     if len(traj):

@@ -11,7 +11,7 @@ import pytest
 import torch
 from torch import nn
 
-from bee_sitl.checkpoint import check_camera, read_meta
+from bee_sitl.checkpoint import read_meta
 from bee_sitl.cli import main
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.policy import MeanAction, PaperCNN
@@ -83,13 +83,8 @@ def test_train_resumes_and_checkpoints_carry_metadata(tmp_path: Path) -> None:
     assert (tmp_path / "fig" / "success_vs_epoch.png").is_file()
 
 
-def test_camera_mismatch_and_missing_metadata_fail_clearly(tmp_path: Path) -> None:
-    meta = {"path": "a.zip", "env": {"camera": {"width": 80, "height": 60, "fov_deg": 120.0,
-                                                "log_magnitude": False, "angular": False},
-                                     "frame_stack": 1}}
-    check_camera(meta, dict(meta["env"]["camera"]), "recording")
-    with pytest.raises(ValueError, match=r"camera mismatch: width 80 \(trained\) vs 320"):
-        check_camera(meta, {**meta["env"]["camera"], "width": 320}, "recording")
+def test_missing_metadata_fails_clearly(tmp_path: Path) -> None:
+    # (a camera mismatch is tested where it is checked: tests/test_analyse.py)
     (tmp_path / "x.zip").write_bytes(b"")
     with pytest.raises(ValueError, match=r"no metadata file x\.json"):
         read_meta(tmp_path / "x.zip")

@@ -27,13 +27,18 @@ _SPAWN = {"train", "test"}
 _REGION = {"x", "y"}
 
 
-def available() -> list[str]:
-    """Names of the tunnels shipped with the package, in the paper's order."""
+def _shipped() -> list[tuple[int | None, str]]:
+    """(paper index, name) of every shipped tunnel file, in the paper's order."""
     found = []
     for p in TUNNEL_DIR.glob("*.toml"):
         with p.open("rb") as fh:
-            found.append((tomllib.load(fh).get("index", 99), p.stem))
-    return [name for _, name in sorted(found)]
+            found.append((tomllib.load(fh).get("index"), p.stem))
+    return sorted(found, key=lambda f: (99 if f[0] is None else f[0], f[1]))
+
+
+def available() -> list[str]:
+    """Names of the tunnels shipped with the package, in the paper's order."""
+    return [name for _, name in _shipped()]
 
 
 def resolve(name_or_path: str | Path) -> Path:
@@ -46,17 +51,13 @@ def resolve(name_or_path: str | Path) -> Path:
         return p
     if (TUNNEL_DIR / f"{s}.toml").is_file():
         return TUNNEL_DIR / f"{s}.toml"
-    names = available()
+    shipped = _shipped()
     if s.isdigit():
-        for n in names:
-            if _index_of(TUNNEL_DIR / f"{n}.toml") == int(s):
-                return TUNNEL_DIR / f"{n}.toml"
-    raise TunnelError(f"{s}: unknown tunnel; choose one of {', '.join(names)} or give a path")
-
-
-def _index_of(path: Path) -> int | None:
-    with path.open("rb") as fh:
-        return tomllib.load(fh).get("index")
+        for index, name in shipped:
+            if index == int(s):
+                return TUNNEL_DIR / f"{name}.toml"
+    names = ", ".join(name for _, name in shipped)
+    raise TunnelError(f"{s}: unknown tunnel; choose one of {names} or give a path")
 
 
 def load(name_or_path: str | Path) -> Tunnel:
