@@ -24,11 +24,10 @@ import numpy as np
 from gymnasium import spaces
 
 import tunnels
+from bee_sitl.camera import CameraConfig, FlowCamera
+from bee_sitl.task import Task
 from tunnels import Tunnel
 from vehicle import Quadrotor
-
-from .camera import CameraConfig, FlowCamera
-from .task import Task
 
 TRAINING_TUNNELS = ("basic", "three", "narrow", "four", "wide", "baffles")  # paper: tunnels 1-6
 
@@ -162,7 +161,7 @@ class BeeTunnelEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
-        from .plots import top_view_rgb
+        from bee_sitl.viz.plots import top_view_rgb
 
         return top_view_rgb(self.tunnel, np.array(self.trajectory), self.camera_config.fov_deg,
                             self.quad.state.euler[2])

@@ -27,7 +27,7 @@ if str(ROOT) not in sys.path:  # run by path from anywhere, like the other bench
 import numpy as np  # noqa: E402
 
 from vehicle import Quadrotor  # noqa: E402
-from vehicle.steptest import StepLog, fly_step, step_metrics  # noqa: E402
+from vehicle.airframe.steptest import StepLog, fly_step, step_metrics  # noqa: E402
 
 PERIOD = 0.05  # s, the env's control period
 STEPS = [("forward 2 m/s", (2.0, 0.0), 0.0), ("sideways 2 m/s", (0.0, 2.0), 0.0),

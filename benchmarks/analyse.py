@@ -26,9 +26,9 @@ import numpy as np
 
 def fly(n_frames: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(N, C, H, W) observations and (N, 4) poses (x, y, z, yaw) of agent 0's flights."""
-    from bee_sitl.checkpoint import load_policy, shipped_agents
     from bee_sitl.env import BeeTunnelEnv
-    from bee_sitl.evaluate import policy_actor
+    from bee_sitl.learning.checkpoint import load_policy, shipped_agents
+    from bee_sitl.learning.evaluate import policy_actor
 
     act = policy_actor(load_policy(shipped_agents()[0])[0])
     env = BeeTunnelEnv(tunnels="basic", spawn="test")
@@ -57,8 +57,8 @@ def main() -> None:
     ap.add_argument("--figures", help="folder for the figures and the GIF (default: none)")
     args = ap.parse_args()
 
-    from bee_sitl import attention
-    from bee_sitl.checkpoint import shipped_agents
+    from bee_sitl.attention import engine as attention
+    from bee_sitl.learning.checkpoint import shipped_agents
 
     t0 = time.perf_counter()
     obs, poses = fly(args.frames)
@@ -82,7 +82,8 @@ def main() -> None:
     print(json.dumps(found, indent=2))
     if args.figures:
         import tunnels
-        from bee_sitl import attention_plots, plots
+        from bee_sitl.attention import figures as attention_plots
+        from bee_sitl.viz import plots
 
         world = tunnels.load("basic")
         fov = 120.0

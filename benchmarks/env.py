@@ -41,7 +41,7 @@ def env_steps_per_second(seconds: float) -> float:
 def training_seconds(epochs: int) -> float:
     import torch
 
-    from bee_sitl.train import TrainConfig, train_agent
+    from bee_sitl.learning.train import TrainConfig, train_agent
 
     torch.set_num_threads(1)
     out = tempfile.mkdtemp(prefix="bee-bench-")

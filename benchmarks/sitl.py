@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 import tunnels
-from bee_sitl.checkpoint import shipped_agents
-from bee_sitl.sitl import free_port
+from bee_sitl.flight.launch import free_port
+from bee_sitl.learning.checkpoint import shipped_agents
 
 PY = [sys.executable, "-m", "bee_sitl.cli"]
 

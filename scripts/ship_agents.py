@@ -21,8 +21,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from bee_sitl.checkpoint import SHIPPED, load_policy, read_meta, write_meta
-from bee_sitl.evaluate import policy_actor, run_episodes, summarise
+from bee_sitl.learning.checkpoint import SHIPPED, load_policy, read_meta, write_meta
+from bee_sitl.learning.evaluate import policy_actor, run_episodes, summarise
 
 PACKAGE_AGENTS = Path(__file__).resolve().parents[1] / "bee_sitl" / SHIPPED
 VALIDATION_SEED = 10_000  # never used by the per-epoch or the test evaluation

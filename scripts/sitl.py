@@ -2,7 +2,7 @@
 
 import sys
 
-from bee_sitl.sitl import main
+from bee_sitl.flight.launch import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 
 import tunnels
-from bee_sitl import attention, attention_plots, plots
+from bee_sitl.attention import engine as attention
+from bee_sitl.attention import figures as attention_plots
 from bee_sitl.camera import FlowCamera, yaw_matrix
-from bee_sitl.checkpoint import shipped_agents
+from bee_sitl.learning.checkpoint import shipped_agents
+from bee_sitl.viz import plots
 
 AGENTS = shipped_agents()
 
@@ -70,7 +72,7 @@ def test_batched_engine_reproduces_shap_with_the_320x240_input_pool() -> None:
     import torch
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from bee_sitl.policy import MeanAction, policy_kwargs
+    from bee_sitl.learning.policy import MeanAction, policy_kwargs
 
     torch.manual_seed(0)
     space = gym.spaces.Box(0.0, np.inf, (3, 240, 320), np.float32)

@@ -17,8 +17,8 @@ import pytest
 from pymavlink import mavutil
 
 from vehicle import Quadrotor
-from vehicle import mavlink_telemetry as telem
 from vehicle.autopilot import DEFAULT_HOME, Autopilot
+from vehicle.autopilot import telemetry as telem
 
 pytestmark = pytest.mark.timeout(60)
 

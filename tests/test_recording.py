@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bee_sitl.flight.launch import free_port
 from bee_sitl.frames import FlowFrame, encode_json, zenoh_config
-from bee_sitl.recording import read
-from bee_sitl.sitl import free_port
+from bee_sitl.recording.reader import read
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -19,10 +19,10 @@ import pytest
 import torch
 
 import tunnels
-from bee_sitl.checkpoint import load_policy, shipped_agents
 from bee_sitl.env import BeeTunnelEnv
-from bee_sitl.policy import MeanAction
-from bee_sitl.sitl import free_port
+from bee_sitl.flight.launch import free_port
+from bee_sitl.learning.checkpoint import load_policy, shipped_agents
+from bee_sitl.learning.policy import MeanAction
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 PY = [sys.executable, "-m", "bee_sitl.cli"]
@@ -206,7 +206,7 @@ def test_sitl_script_flies_reports_and_leaves_no_process(tmp_path: Path) -> None
     assert "outcome: " in res.stdout and "min clearance" in res.stdout
     assert (tmp_path / "sitl_basic.png").is_file()
     # the recorder got every frame at the lockstep maximum rate, and each command
-    from bee_sitl.recording import read
+    from bee_sitl.recording.reader import read
 
     rec = read(mcap)
     answered = int(res.stdout.split("frames ")[1].split()[0])

@@ -11,11 +11,11 @@ import pytest
 import torch
 from torch import nn
 
-from bee_sitl.checkpoint import read_meta
 from bee_sitl.cli import main
 from bee_sitl.env import BeeTunnelEnv
-from bee_sitl.policy import MeanAction, PaperCNN
-from bee_sitl.train import PAPER_PPO, TrainConfig, train_agent
+from bee_sitl.learning.checkpoint import read_meta
+from bee_sitl.learning.policy import MeanAction, PaperCNN
+from bee_sitl.learning.train import PAPER_PPO, TrainConfig, train_agent
 
 
 def test_paper_cnn_shapes() -> None:
@@ -31,7 +31,7 @@ def test_paper_cnn_shapes() -> None:
 def test_network_is_shap_friendly_and_matches_the_paper(tmp_path: Path) -> None:
     from stable_baselines3 import PPO
 
-    from bee_sitl.policy import policy_kwargs
+    from bee_sitl.learning.policy import policy_kwargs
 
     model = PPO("MlpPolicy", BeeTunnelEnv(), policy_kwargs=policy_kwargs(), n_steps=64,
                 device="cpu")

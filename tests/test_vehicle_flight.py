@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vehicle import Quadrotor
-from vehicle.steptest import fly_step, step_metrics
+from vehicle.airframe.steptest import fly_step, step_metrics
 
 HEIGHT = 1.5
 

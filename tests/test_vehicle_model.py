@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import vehicle
-from vehicle.fdm import FT, LBF, quiet_jsbsim
-from vehicle.params import SPECS, load_params, to_si
+from vehicle.airframe.fdm import FT, LBF, quiet_jsbsim
+from vehicle.airframe.params import SPECS, load_params, to_si
 
 G0 = 9.80665
 MASS = 1.0  # kg, all-up

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vehicle import DEFAULT_PARAM_FILE, Quadrotor, load_params, to_si
-from vehicle.params import SPECS, parse_parm
+from vehicle.airframe.params import SPECS, parse_parm
 
 
 def test_default_file_defines_every_parameter_once():

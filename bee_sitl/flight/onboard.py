@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from .frames import DEFAULT_ENDPOINT, FlowFrame, GapCounter, encode_json, key, zenoh_config
-from .task import Task
+from bee_sitl.frames import DEFAULT_ENDPOINT, FlowFrame, GapCounter, encode_json, key, zenoh_config
+from bee_sitl.task import Task
 
 VELOCITY_ONLY = 0x0DC7  # ignore position, acceleration, yaw and yaw rate (ArduPilot docs)
 GUIDED = 4  # ArduCopter custom mode numbers
@@ -193,9 +193,8 @@ def fly(policy: str | Path, mavlink: str, tunnel: str = "basic", vehicle: str = 
     import zenoh
 
     import tunnels as tunnel_world
-
-    from .checkpoint import load_policy
-    from .policy import MeanAction
+    from bee_sitl.learning.checkpoint import load_policy
+    from bee_sitl.learning.policy import MeanAction
 
     # Frames arrive on a Zenoh thread; a short GIL switch interval hands them to this loop at
     # once instead of after Python's default 5 ms (measured: median latency 4.7 -> ~1 ms).

@@ -73,8 +73,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     import tunnels
-
-    from .checkpoint import read_meta, shipped_agents
+    from bee_sitl.learning.checkpoint import read_meta, shipped_agents
 
     try:
         world = tunnels.load(args.tunnel)
@@ -147,8 +146,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def report(world: Any, res: dict[str, Any], out: Path, args: argparse.Namespace) -> None:
-    from . import plots
-    from .evaluate import Episode, min_clearance
+    from bee_sitl.learning.evaluate import Episode, min_clearance
+    from bee_sitl.viz import plots
 
     traj = np.array(res["trajectory"]) if res["trajectory"] else np.zeros((0, 3))
     clearance = min_clearance(world, traj) if len(traj) else float("nan")

@@ -23,8 +23,8 @@ import math
 
 import numpy as np
 
-from vehicle.fdm import FDM, FT
-from vehicle.params import SPECS, to_si, validate
+from vehicle.airframe.fdm import FDM, FT
+from vehicle.airframe.params import SPECS, to_si, validate
 
 # ArduCopter crash check: attitude error above 30 deg for 2 s while flying -> disarm.
 _CRASH_ANGLE = math.radians(30.0)

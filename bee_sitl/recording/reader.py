@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .frames import FLOW_HEADER, FlowFrame, GapCounter
+from bee_sitl.frames import FLOW_HEADER, FlowFrame, GapCounter
 
 
 @dataclass

@@ -34,10 +34,10 @@ from collections.abc import Callable, Iterable
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from vehicle import mavlink_telemetry as telem
-from vehicle.mavlink_link import Links, Peer
-from vehicle.params import to_si
-from vehicle.quadrotor import Quadrotor, State
+from vehicle.airframe.params import to_si
+from vehicle.airframe.quadrotor import Quadrotor, State
+from vehicle.autopilot import telemetry as telem
+from vehicle.autopilot.link import Links, Peer
 
 log = logging.getLogger(__name__)
 

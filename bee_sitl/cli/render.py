@@ -8,9 +8,8 @@ from pathlib import Path
 import numpy as np
 
 import tunnels
+from bee_sitl.camera import CameraConfig, FlowCamera, Frame, yaw_matrix
 from tunnels import Tunnel
-
-from .camera import CameraConfig, FlowCamera, Frame, yaw_matrix
 
 
 def parse_numbers(text: str, count: int, option: str, meaning: str) -> np.ndarray:
@@ -56,7 +55,7 @@ def write_npz(path: str | Path, frame: Frame, camera: FlowCamera, pose: np.ndarr
 
 def write_png(path: str | Path, frame: Frame, camera: FlowCamera, pose: np.ndarray,
               velocity: np.ndarray, tunnel: Tunnel) -> Path:
-    from . import plots
+    from bee_sitl.viz import plots
 
     fig, (top, flow) = plots.plt.subplots(1, 2, figsize=(13, 4.2),
                                           gridspec_kw={"width_ratios": [1.6, 1]})

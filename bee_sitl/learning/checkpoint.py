@@ -12,7 +12,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from . import __version__
+from bee_sitl import __version__
 
 SHIPPED = "agents"  # package folder of the shipped agents
 
@@ -63,11 +63,23 @@ def shipped_agents() -> list[Path]:
         if folder.is_dir() else []
 
 
-def load_policy(ckpt: str | Path, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
-    """SB3 PPO model and its metadata, after checking the metadata exists."""
+def load_model(ckpt: str | Path, device: str = "cpu", **kwargs: Any) -> Any:
+    """``PPO.load`` with the network's classes taken from this package, not from the zip.
+
+    SB3 pickles ``policy_kwargs`` by reference to the module that defined the features
+    extractor when the checkpoint was saved; supplying them here keeps every checkpoint
+    loadable when that module moves (the shipped agents were saved as ``bee_sitl.policy``).
+    """
     from stable_baselines3 import PPO
 
+    from bee_sitl.learning.policy import policy_kwargs
+
+    return PPO.load(str(ckpt), device=device,
+                    custom_objects={"policy_kwargs": policy_kwargs()}, **kwargs)
+
+
+def load_policy(ckpt: str | Path, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
+    """SB3 PPO model and its metadata, after checking the metadata exists."""
     meta = read_meta(ckpt)
     meta["path"] = str(ckpt)
-    model = PPO.load(str(ckpt), device=device)
-    return model, meta
+    return load_model(ckpt, device), meta

@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from .checkpoint import load_policy
-from .env import parse_tunnels
-from .evaluate import Episode, policy_actor, run_episodes, summarise
+from bee_sitl.env import parse_tunnels
+from bee_sitl.learning.checkpoint import load_policy
+from bee_sitl.learning.evaluate import Episode, policy_actor, run_episodes, summarise
 
 COLUMNS = ("success_rate", "crash_rate", "out_of_bounds_rate", "timeout_rate",
            "mean_time_to_goal", "mean_centring", "min_clearance", "mean_progress")
@@ -70,8 +70,7 @@ def evaluate_checkpoint(policy: str, tunnel: str | None, episodes: int, spawn: s
 
 def write_eval(out: Path, result: dict[str, Any], eps: list[Episode]) -> None:
     import tunnels
-
-    from . import plots
+    from bee_sitl.viz import plots
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.json").write_text(json.dumps(strict_json(result), indent=2, allow_nan=False))
@@ -109,7 +108,7 @@ def read_curves(run: Path) -> tuple[list[str], dict[str, list[np.ndarray]], np.n
 
 
 def plot_run(run: str, out: str, tunnels_: str = "basic,three") -> list[Path]:
-    from . import plots
+    from bee_sitl.viz import plots
 
     names, curves, epochs = read_curves(Path(run))
     wanted = [*parse_tunnels(tunnels_), "all"]

@@ -25,11 +25,10 @@ from typing import Any
 import numpy as np
 
 import tunnels
+from bee_sitl.camera import CameraConfig, FlowCamera
+from bee_sitl.frames import DEFAULT_ENDPOINT, FlowFrame, encode_json, key, zenoh_config
 from vehicle import Quadrotor
 from vehicle.autopilot import Autopilot
-
-from .camera import CameraConfig, FlowCamera
-from .frames import DEFAULT_ENDPOINT, FlowFrame, encode_json, key, zenoh_config
 
 FREE_RUN_SPEEDUP = 10.0  # lockstep outside setpoint following (take-off, landing, idle)
 RESEND_PERIOD = 0.2  # s of wall time between re-sends of a frame nobody has answered yet

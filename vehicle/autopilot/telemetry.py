@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from vehicle.quadrotor import State
+from vehicle.airframe.quadrotor import State
 
 M = mavlink
 

@@ -18,10 +18,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.quiver import Quiver
 
+from bee_sitl.attention.engine import flow_edges
+from bee_sitl.viz import plots
 from tunnels import Tunnel
-
-from . import plots
-from .attention import flow_edges
 
 ATTENTION_CMAP = "viridis"
 ATTENTION_LABEL = "|SHAP| (sum over actions, channels)"

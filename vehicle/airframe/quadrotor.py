@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vehicle.controller import FlightController, Phase
-from vehicle.fdm import FDM, MODEL, ROOT_DIR
-from vehicle.params import load_params
+from vehicle.airframe.controller import FlightController, Phase
+from vehicle.airframe.fdm import FDM, MODEL, ROOT_DIR
+from vehicle.airframe.params import load_params
 
 
 @dataclass(frozen=True, slots=True)

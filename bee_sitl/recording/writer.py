@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .frames import DEFAULT_ENDPOINT, FLOW_HEADER, GapCounter, zenoh_config
+from bee_sitl.frames import DEFAULT_ENDPOINT, FLOW_HEADER, GapCounter, zenoh_config
 
 FLOW_ENCODING = "bee-sitl-flow-v1"
 CHUNK_SIZE = 256 * 1024

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from .checkpoint import read_meta
-from .recording import Recording, read
-from .report import strict_json
+from bee_sitl.learning.checkpoint import read_meta
+from bee_sitl.learning.report import strict_json
+from bee_sitl.recording.reader import Recording, read
 
 
 def flown_frames(rec: Recording) -> list[int]:
@@ -64,8 +64,9 @@ def run(recording: str, policies: list[str], out: str = "figures", background: i
         sigma: float = 1.0, seed: int = 0, jobs: int | None = None, tunnel: str | None = None,
         edge_px: int = 1, animate: bool = True, engine: str = "batched") -> dict[str, Any]:
     import tunnels
-
-    from . import attention, attention_plots, plots
+    from bee_sitl.attention import engine as attention
+    from bee_sitl.attention import figures as attention_plots
+    from bee_sitl.viz import plots
 
     if not policies:
         raise ValueError("no --policy given; pass the four agents, e.g. --policy a.zip "

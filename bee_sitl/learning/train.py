@@ -63,10 +63,10 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.monitor import Monitor
 
-    from .checkpoint import read_meta, write_meta
-    from .env import BeeTunnelEnv, parse_tunnels
-    from .evaluate import policy_actor, run_episodes, summarise
-    from .policy import policy_kwargs
+    from bee_sitl.env import BeeTunnelEnv, parse_tunnels
+    from bee_sitl.learning.checkpoint import load_model, read_meta, write_meta
+    from bee_sitl.learning.evaluate import policy_actor, run_episodes, summarise
+    from bee_sitl.learning.policy import policy_kwargs
 
     torch.set_num_threads(1)
     folder = Path(cfg.out) / f"agent{agent}"
@@ -79,7 +79,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
     if last.is_file():
         done = read_meta(last)
         epoch, spent = int(done["epoch"]), float(done.get("wall_s", 0.0))
-        model = PPO.load(str(last), env=env, device="cpu")
+        model = load_model(last, env=env)
     else:
         model = PPO("MlpPolicy", env, n_steps=cfg.steps_per_epoch, policy_kwargs=policy_kwargs(),
                     seed=cfg.agent_seed(agent), device="cpu", verbose=0, **cfg.ppo)

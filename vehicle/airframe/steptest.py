@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle.quadrotor import Quadrotor
+from vehicle.airframe.quadrotor import Quadrotor
 
 
 @dataclass(frozen=True)

@@ -53,8 +53,8 @@ Progress = Callable[[int, int], None]
 # ---- the network ---------------------------------------------------------------------------
 def mean_action_net(model_or_path: Any) -> Any:
     """`MeanAction` (eval mode) from a checkpoint path, an SB3 model, its policy or the net."""
-    from .checkpoint import load_policy
-    from .policy import MeanAction
+    from bee_sitl.learning.checkpoint import load_policy
+    from bee_sitl.learning.policy import MeanAction
 
     m = model_or_path
     if isinstance(m, str | Path):

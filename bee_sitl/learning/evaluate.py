@@ -14,9 +14,8 @@ from typing import Any
 import numpy as np
 
 import tunnels
+from bee_sitl.env import BeeTunnelEnv
 from tunnels import Tunnel
-
-from .env import BeeTunnelEnv
 
 OUTCOMES = ("success", "crash", "out_of_bounds", "timeout")
 CENTRING_MARGIN = 1.0  # m: an x is obstacle-free if no column or baffle lies within this
@@ -135,7 +134,7 @@ def policy_actor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
     """Deterministic batched actions of an SB3 model (the Gaussian's mean, clipped)."""
     import torch
 
-    from .policy import MeanAction
+    from bee_sitl.learning.policy import MeanAction
 
     torch.set_num_threads(1)  # many small batches: threads only fight the envs for the cores
     net = MeanAction(model.policy).eval()

@@ -9,7 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .frames import DEFAULT_ENDPOINT
+from bee_sitl.frames import DEFAULT_ENDPOINT
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -126,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(_glue_negative_values(argv))
     try:
         if args.command == "render":
-            from .render import run
+            from bee_sitl.cli.render import run
 
             print(run(args.tunnel, args.pose, args.velocity, args.size, args.out, args.png,
                       args.log_magnitude))
@@ -135,13 +135,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "sim":
             return _sim(args)
         elif args.command == "fly":
-            from .fly import run as fly_run
+            from bee_sitl.flight.onboard import run as fly_run
 
             if args.policy is None:
                 args.policy = str(_default_policy())
             return fly_run(args)
         elif args.command == "record":
-            from .recorder import run as record_run
+            from bee_sitl.recording.writer import run as record_run
 
             return record_run(args.out, args.key, args.zenoh_connect, args.quiet, args.duration)
         elif args.command == "analyse":
@@ -149,7 +149,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "eval":
             _eval(args)
         elif args.command == "plot":
-            from .report import plot_run
+            from bee_sitl.learning.report import plot_run
 
             print("wrote " + ", ".join(str(p) for p in plot_run(args.run, args.out,
                                                                  args.tunnels)))
@@ -163,7 +163,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _camera_options(args: argparse.Namespace) -> dict:
-    from .render import parse_size
+    from bee_sitl.cli.render import parse_size
 
     w, h = parse_size(args.size)
     return {"camera": {"width": w, "height": h, "log_magnitude": args.log_magnitude},
@@ -171,8 +171,8 @@ def _camera_options(args: argparse.Namespace) -> dict:
 
 
 def _train(args: argparse.Namespace) -> None:
-    from .env import parse_tunnels
-    from .train import TrainConfig, train
+    from bee_sitl.env import parse_tunnels
+    from bee_sitl.learning.train import TrainConfig, train
 
     for name in ("agents", "epochs", "steps_per_epoch", "eval_episodes", "frame_stack"):
         if getattr(args, name) < 1:
@@ -187,7 +187,7 @@ def _train(args: argparse.Namespace) -> None:
 
 
 def _default_policy() -> Path:
-    from .checkpoint import shipped_agents
+    from bee_sitl.learning.checkpoint import shipped_agents
 
     agents = shipped_agents()
     if not agents:
@@ -196,10 +196,10 @@ def _default_policy() -> Path:
 
 
 def _sim(args: argparse.Namespace) -> int:
-    from .camera import CameraConfig
-    from .fly import signing_key
-    from .render import parse_size
-    from .sim import SimOptions, run
+    from bee_sitl.camera import CameraConfig
+    from bee_sitl.cli.render import parse_size
+    from bee_sitl.flight.onboard import signing_key
+    from bee_sitl.flight.sim import SimOptions, run
 
     if args.speedup <= 0:
         raise ValueError(f"--speedup {args.speedup}: must be positive")
@@ -215,8 +215,8 @@ def _sim(args: argparse.Namespace) -> int:
 
 
 def _analyse(args: argparse.Namespace) -> None:
-    from .analyse import run as analyse_run
-    from .checkpoint import shipped_agents
+    from bee_sitl.attention.analyse import run as analyse_run
+    from bee_sitl.learning.checkpoint import shipped_agents
 
     policies = args.policy or [str(p) for p in shipped_agents()]
     res = analyse_run(args.recording, policies, out=args.out, background=args.background,
@@ -236,7 +236,7 @@ def _analyse(args: argparse.Namespace) -> None:
 def _eval(args: argparse.Namespace) -> None:
     import json
 
-    from .report import evaluate_checkpoint, table
+    from bee_sitl.learning.report import evaluate_checkpoint, table
 
     if args.episodes < 1:
         raise ValueError(f"--episodes {args.episodes}: must be >= 1")

@@ -1,0 +1,1 @@
+"""Attention: SHAP explanations of each agent, the paper's finding measured, its figures."""

@@ -1,0 +1,1 @@
+"""Learning: the paper's network, PPO training, deterministic evaluation and checkpoints."""

@@ -1,0 +1,1 @@
+"""Recording: Zenoh frames, states and commands to MCAP (``writer``) and back (``reader``)."""

@@ -1,0 +1,3 @@
+"""Drawing shared by every command: tunnel top views, flow panels, trajectories, curves.
+
+Imports only ``tunnels`` (and matplotlib), so anything in ``bee_sitl`` may draw with it."""
