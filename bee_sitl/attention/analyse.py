@@ -8,7 +8,6 @@ the recording's camera, explains the frames with SHAP for **each** agent separat
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
@@ -16,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from bee_sitl.jsonfile import write_json
 from bee_sitl.learning.checkpoint import read_meta
-from bee_sitl.learning.report import strict_json
 from bee_sitl.recording.reader import Recording, read
 
 
@@ -108,8 +107,7 @@ def run(recording: str, policies: list[str], out: str = "figures", background: i
               "additivity_error": [float(e) for e in res["additivity_error"]],
               "policies": [str(p) for p in policies], "example_frame_seq": int(f.seq),
               "cut": rec.cut, "finding": finding}
-    (outdir / "attention.json").write_text(json.dumps(strict_json(result), indent=2,
-                                                      allow_nan=False))
+    write_json(outdir / "attention.json", result)
     written.append(outdir / "attention.json")
     result["written"] = [str(w) for w in written]
     return result

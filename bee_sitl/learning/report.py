@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -11,22 +10,12 @@ from typing import Any
 import numpy as np
 
 from bee_sitl.env import parse_tunnels
+from bee_sitl.jsonfile import write_json
 from bee_sitl.learning.checkpoint import load_policy
 from bee_sitl.learning.evaluate import Episode, policy_actor, run_episodes, summarise
 
 COLUMNS = ("success_rate", "crash_rate", "out_of_bounds_rate", "timeout_rate",
            "mean_time_to_goal", "mean_centring", "min_clearance", "mean_progress")
-
-
-def strict_json(obj: Any) -> Any:
-    """The same structure with inf/nan as null, so strict JSON readers accept the file."""
-    if isinstance(obj, dict):
-        return {k: strict_json(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [strict_json(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def table(summary: dict[str, dict[str, float]]) -> str:
@@ -73,7 +62,7 @@ def write_eval(out: Path, result: dict[str, Any], eps: list[Episode]) -> None:
     from bee_sitl.viz import plots
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "eval.json").write_text(json.dumps(strict_json(result), indent=2, allow_nan=False))
+    write_json(out / "eval.json", result)
     np.savez_compressed(
         out / "trajectories.npz",
         **{f"{e.tunnel}_{i:03d}": e.trajectory for i, e in enumerate(eps)},
