@@ -80,6 +80,14 @@ def time_run(q: Quadrotor, steps: int = 3000, repeat: int = 7) -> float:
     return best
 
 
+def _per_call(f, n: int = 50000) -> float:
+    """Microseconds per call of ``f()``."""
+    t0 = time.perf_counter()
+    for _ in range(n):
+        f()
+    return (time.perf_counter() - t0) / n * 1e6
+
+
 def breakdown(q: Quadrotor) -> None:
     """Where one physics step's time goes, by switching JSBSim models off one at a time."""
     fdm = q._fdm
@@ -101,6 +109,16 @@ def breakdown(q: Quadrotor) -> None:
         q._state = None
         _ = q.state
     print(f"  state snapshot: {(time.perf_counter() - t0) / 20000 * 1e6:.2f} us")
+    t0 = time.perf_counter()
+    for _ in range(20000):
+        q.set_velocity_target((2.0, 0.0), 1.5)
+    print(f"  set_velocity_target: {(time.perf_counter() - t0) / 20000 * 1e6:.2f} us")
+    name = "velocities/v-north-fps"
+    node = fdm.node(name)
+    by_name = min(_per_call(lambda: fdm[name]) for _ in range(5))
+    cached = min(_per_call(node.get_double_value) for _ in range(5))
+    print(f"  property read by name: {by_name:.3f} us, through a cached node: {cached:.3f} us "
+          f"({by_name / cached:.1f}x)")
     t0 = time.perf_counter()
     for _ in range(200):
         q.reset(position=(0.0, 0.0, -1.5))

@@ -7,9 +7,8 @@ The frames come from flying the in-process env (tunnel "basic", test spawns) wit
 deterministic policy, episode after episode, until there are enough; the flight is timed
 separately. Prints the seconds, the additivity check and the finding's numbers (as JSON).
 --figures also writes the paper's figure, the per-agent figure and the animation.
-
-Measured on the 2-core machine: 24.4 s with the default engine (worker start-up included),
-107.9 s with --engine shap (shap.DeepExplainer itself; the same values to ≈ 1e-7).
+The measured results are in README.md ("The finding, measured", "Benchmarks") and
+docs/design-notes.md ("SHAP: DeepExplainer's rules, batched").
 """
 
 from __future__ import annotations
@@ -57,7 +56,8 @@ def main() -> None:
     ap.add_argument("--figures", help="folder for the figures and the GIF (default: none)")
     args = ap.parse_args()
 
-    from bee_sitl.attention import engine as attention
+    from bee_sitl.attention.agents import analyse_agents
+    from bee_sitl.attention.finding import finding
     from bee_sitl.learning.checkpoint import shipped_agents
 
     t0 = time.perf_counter()
@@ -65,11 +65,11 @@ def main() -> None:
     t_fly = time.perf_counter() - t0
     agents = shipped_agents()
     t0 = time.perf_counter()
-    res = attention.analyse_agents(agents, obs, background=0.1, sigma=args.sigma, seed=0,
-                                   jobs=args.jobs, engine=args.engine, progress=False)
+    res = analyse_agents(agents, obs, background=0.1, sigma=args.sigma, seed=0, jobs=args.jobs,
+                         engine=args.engine, progress=False)
     t_shap = time.perf_counter() - t0
     t0 = time.perf_counter()
-    found = attention.finding(res["maps"], res["mean"], obs, k=1)
+    found = finding(res["maps"], res["mean"], obs, k=1)
     t_find = time.perf_counter() - t0
     print(f"flight: {len(obs)} frames in {t_fly:.1f} s")
     print(f"SHAP ({args.engine}, {len(agents)} agents, background {len(res['background'])}, "
@@ -82,20 +82,19 @@ def main() -> None:
     print(json.dumps(found, indent=2))
     if args.figures:
         import tunnels
-        from bee_sitl.attention import figures as attention_plots
+        from bee_sitl.attention import figures
         from bee_sitl.viz import plots
 
         world = tunnels.load("basic")
         fov = 120.0
         j = int(np.argmax(poses[:, 0] > 10.0))  # first flight, 2.5 m before a column
         t0 = time.perf_counter()
-        plots.save(attention_plots.paper_figure(world, poses[j], obs[j], res["mean"][j], fov,
-                                                trajectory=poses[:j + 1]),
+        plots.save(figures.paper_figure(world, poses[j], obs[j], res["mean"][j], fov,
+                                        trajectory=poses[:j + 1]),
                    f"{args.figures}/attention_frame.png")
-        plots.save(attention_plots.agents_figure(res["maps"][:, j], obs[j]),
+        plots.save(figures.agents_figure(res["maps"][:, j], obs[j]),
                    f"{args.figures}/attention_agents.png")
-        attention_plots.animation(f"{args.figures}/attention.gif", world, poses, obs,
-                                  res["mean"])
+        figures.animation(f"{args.figures}/attention.gif", world, poses, obs, res["mean"])
         print(f"figures in {args.figures} ({time.perf_counter() - t0:.1f} s)")
 
 

@@ -10,8 +10,17 @@ import numpy as np
 import pytest
 
 import tunnels
-from bee_sitl.attention import engine as attention
-from bee_sitl.attention import figures as attention_plots
+from bee_sitl.attention import figures
+from bee_sitl.attention.agents import analyse_agents
+from bee_sitl.attention.engine import (
+    _layers,
+    attention_map,
+    background_indices,
+    expected_value,
+    explain,
+    mean_action,
+)
+from bee_sitl.attention.finding import discontinuity_mask, finding, flow_edges
 from bee_sitl.camera import FlowCamera, yaw_matrix
 from bee_sitl.learning.checkpoint import shipped_agents
 from bee_sitl.viz import plots
@@ -42,8 +51,8 @@ def flight() -> dict[str, np.ndarray]:
 @pytest.fixture(scope="module")
 def values(flight: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     f, b = flight["frames"], flight["background"]
-    return {"batched": attention.explain(AGENTS[0], f, b, check_additivity=False),
-            "shap": attention.explain(AGENTS[0], f, b, engine="shap", check_additivity=False)}
+    return {"batched": explain(AGENTS[0], f, b, check_additivity=False),
+            "shap": explain(AGENTS[0], f, b, engine="shap", check_additivity=False)}
 
 
 def test_four_shipped_agents() -> None:
@@ -55,8 +64,8 @@ def test_additive_on_a_shipped_agent(flight: dict, values: dict, engine: str) ->
     f, b = flight["frames"], flight["background"]
     sv = values[engine]
     assert sv.shape == (len(f), 2, 3, 60, 80) and sv.dtype == np.float32
-    total = sv.astype(np.float64).sum(axis=(2, 3, 4)) + attention.expected_value(AGENTS[0], b)
-    np.testing.assert_allclose(total, attention.mean_action(AGENTS[0], f), rtol=0, atol=1e-4)
+    total = sv.astype(np.float64).sum(axis=(2, 3, 4)) + expected_value(AGENTS[0], b)
+    np.testing.assert_allclose(total, mean_action(AGENTS[0], f), rtol=0, atol=1e-4)
     assert np.abs(sv).sum() > 0.05  # the frames differ from the background: something to explain
 
 
@@ -79,36 +88,36 @@ def test_batched_engine_reproduces_shap_with_the_320x240_input_pool() -> None:
     policy = ActorCriticPolicy(space, gym.spaces.Box(-1.0, 1.0, (2,), np.float32),
                                lambda _: 3e-4, **policy_kwargs())
     net = MeanAction(policy)
-    assert isinstance(attention._layers(net)[0], torch.nn.MaxPool2d)
+    assert isinstance(_layers(net)[0], torch.nn.MaxPool2d)
     t = tunnels.load("basic")
     cam = FlowCamera(width=320, height=240)
     obs = np.stack([cam.render(t, np.array([x, 0.2, -1.5]), yaw_matrix(0.0),
                                np.array([1.0 + 0.1 * x, 0.2, 0.0])).obs
                     for x in (-3.0, 0.0, 4.0, 9.0, 11.0)])
-    a = attention.explain(net, obs[:2], obs[2:])
-    b = attention.explain(net, obs[:2], obs[2:], engine="shap")
+    a = explain(net, obs[:2], obs[2:])
+    b = explain(net, obs[:2], obs[2:], engine="shap")
     assert np.abs(a - b).max() < 1e-6 and np.abs(b).max() > 1e-4
 
 
 def test_each_agent_explained_separately_and_deterministically(flight: dict,
                                                                values: dict) -> None:
     f, b = flight["frames"], flight["background"]
-    again = attention.explain(AGENTS[0], f, b)
+    again = explain(AGENTS[0], f, b)
     np.testing.assert_array_equal(again, values["batched"])
-    m0 = attention.attention_map(values["batched"], 0)
-    m1 = attention.attention_map(attention.explain(AGENTS[1], f, b), 0)
+    m0 = attention_map(values["batched"], 0)
+    m1 = attention_map(explain(AGENTS[1], f, b), 0)
     assert np.abs(m1 - m0).sum() / m0.sum() > 0.1  # a different network looks elsewhere
 
 
 def test_explain_reports_progress_and_rejects_mismatched_frames(flight: dict) -> None:
     f, b = flight["frames"], flight["background"]
     seen: list[tuple[int, int]] = []
-    attention.explain(AGENTS[0], f[:3], b, batch=2, progress=lambda d, t: seen.append((d, t)))
+    explain(AGENTS[0], f[:3], b, batch=2, progress=lambda d, t: seen.append((d, t)))
     assert seen == [(2, 3), (3, 3)]
     with pytest.raises(ValueError, match="same frame shape"):
-        attention.explain(AGENTS[0], f, b[:, :, :30])
+        explain(AGENTS[0], f, b[:, :, :30])
     with pytest.raises(ValueError, match="engine"):
-        attention.explain(AGENTS[0], f, b, engine="kernel")
+        explain(AGENTS[0], f, b, engine="kernel")
 
 
 def test_attention_map_sums_outputs_and_channels_and_smoothing_keeps_the_total() -> None:
@@ -116,31 +125,31 @@ def test_attention_map_sums_outputs_and_channels_and_smoothing_keeps_the_total()
     sv[0, 0, 0, 10, 15] = 1.0
     sv[0, 1, 2, 10, 15] = -2.0  # |.| : signs of outputs and channels do not cancel
     sv[1] = 0.5
-    raw = attention.attention_map(sv, 0)
+    raw = attention_map(sv, 0)
     assert raw.shape == (2, 20, 30)
     assert raw[0, 10, 15] == 3.0 and raw[0].sum() == 3.0
     np.testing.assert_allclose(raw[1], 0.5 * 2 * 3)
-    smooth = attention.attention_map(sv, 2.0)
+    smooth = attention_map(sv, 2.0)
     np.testing.assert_allclose(smooth.sum(axis=(1, 2)), raw.sum(axis=(1, 2)), rtol=1e-5)
     assert smooth[0].max() < 0.1 * raw[0].max()  # a point spreads over ≈ 2πσ² pixels
     np.testing.assert_allclose(smooth[1], 3.0, rtol=1e-5)  # uniform stays uniform
 
 
 def test_background_indices() -> None:
-    idx = attention.background_indices(600, 0.1, seed=3)
+    idx = background_indices(600, 0.1, seed=3)
     assert len(idx) == 60 and len(set(idx)) == 60 and np.all(np.diff(idx) > 0)
-    np.testing.assert_array_equal(idx, attention.background_indices(600, 0.1, seed=3))
-    assert len(attention.background_indices(600, 25)) == 25
-    np.testing.assert_array_equal(attention.background_indices(10, [1, 4]), [1, 4])
+    np.testing.assert_array_equal(idx, background_indices(600, 0.1, seed=3))
+    assert len(background_indices(600, 25)) == 25
+    np.testing.assert_array_equal(background_indices(10, [1, 4]), [1, 4])
     with pytest.raises(ValueError):
-        attention.background_indices(10, 11)
+        background_indices(10, 11)
 
 
 def test_analyse_agents_in_parallel_equals_serial(flight: dict) -> None:
     f = np.concatenate([flight["frames"], flight["background"]])
     kw = {"background": 4, "sigma": 1.0, "seed": 1, "progress": False}
-    serial = attention.analyse_agents(AGENTS[:2], f, jobs=1, **kw)
-    par = attention.analyse_agents(AGENTS[:2], f, jobs=2, **kw)
+    serial = analyse_agents(AGENTS[:2], f, jobs=1, **kw)
+    par = analyse_agents(AGENTS[:2], f, jobs=2, **kw)
     assert serial["maps"].shape == (2, len(f), 60, 80)
     np.testing.assert_allclose(par["maps"], serial["maps"], rtol=0, atol=1e-7)
     np.testing.assert_allclose(serial["mean"], serial["maps"].mean(axis=0))
@@ -163,20 +172,20 @@ def step_frames(n: int = 2, left: float = 1.0, right: float = 3.0) -> np.ndarray
 
 
 def test_flow_edge_rule() -> None:
-    edge = attention.flow_edges(step_frames())
+    edge = flow_edges(step_frames())
     assert edge[:, :, [3, 4]].all() and edge.sum() == 2 * H * 2
-    assert not attention.flow_edges(step_frames(right=1.4)).any()  # 1.4× is no edge
-    assert attention.flow_edges(step_frames(left=0.0, right=0.1))[:, :, [3, 4]].all()  # sky
-    assert not attention.flow_edges(step_frames(left=0.0, right=0.0)).any()
-    mask = attention.discontinuity_mask(step_frames(), k=1)
+    assert not flow_edges(step_frames(right=1.4)).any()  # 1.4× is no edge
+    assert flow_edges(step_frames(left=0.0, right=0.1))[:, :, [3, 4]].all()  # sky
+    assert not flow_edges(step_frames(left=0.0, right=0.0)).any()
+    mask = discontinuity_mask(step_frames(), k=1)
     assert mask[:, :, 2:6].all() and mask.sum() == 2 * H * 4
 
 
 def test_finding_ratios_and_correlations_follow_from_the_maps() -> None:
     f = step_frames()
-    on = attention.discontinuity_mask(f, k=0).astype(np.float32)
+    on = discontinuity_mask(f, k=0).astype(np.float32)
     maps = np.stack([on, 2 * on + (1 - on), np.ones_like(on), f[:, 0]])
-    res = attention.finding(maps, maps.mean(axis=0), f, k=0)
+    res = finding(maps, maps.mean(axis=0), f, k=0)
     assert res["discontinuity_pixel_share"] == 2 / W
     assert math.isinf(res["agent0"]["edge_ratio"]) and res["agent0"]["edge_mass_share"] == 1.0
     assert res["agent1"]["edge_ratio"] == pytest.approx(2.0)
@@ -192,7 +201,7 @@ def test_finding_ratios_and_correlations_follow_from_the_maps() -> None:
 def test_left_right_asymmetry_correlation() -> None:
     f = np.stack([step_frames(1, 1.0, r)[0] for r in (2.0, 3.0, 4.0, 0.5)])
     mag = f[:, 0]
-    res = attention.finding(np.stack([mag, mag[:, :, ::-1]]), mag, f)
+    res = finding(np.stack([mag, mag[:, :, ::-1]]), mag, f)
     assert res["agent0"]["lr_asymmetry_corr"] == pytest.approx(1.0)  # follows the flow
     assert res["agent1"]["lr_asymmetry_corr"] == pytest.approx(-1.0)  # looks away from it
 
@@ -206,11 +215,10 @@ def test_figures_write_png_and_gif(tmp_path, flight: dict) -> None:
     mean = maps.mean(axis=0)
     t = tunnels.load("basic")
     poses = np.array([[x, 0.0, -1.5, 0.0] for x in (-3.0, -1.0, 0.5, 4.0)])
-    a = plots.save(attention_plots.paper_figure(t, poses[2], f[2], mean[2], 120.0,
-                                                trajectory=poses[:3]), tmp_path / "frame.png")
-    b = plots.save(attention_plots.agents_figure(maps[:, 2], f[2]), tmp_path / "agents.png")
-    gif = attention_plots.animation(tmp_path / "flight.gif", t, poses, f, mean, every=1,
-                                    dpi=40)
+    a = plots.save(figures.paper_figure(t, poses[2], f[2], mean[2], 120.0,
+                                        trajectory=poses[:3]), tmp_path / "frame.png")
+    b = plots.save(figures.agents_figure(maps[:, 2], f[2]), tmp_path / "agents.png")
+    gif = figures.animation(tmp_path / "flight.gif", t, poses, f, mean, every=1, dpi=40)
     for p in (a, b):
         assert Image.open(p).format == "PNG"
     with Image.open(gif) as im:

@@ -8,7 +8,7 @@ import pytest
 
 import bee_sitl  # noqa: F401  (registers BeeTunnel-v0)
 import tunnels
-from bee_sitl.env import BeeTunnelEnv, parse_tunnels
+from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.task import Task
 
 
@@ -114,16 +114,8 @@ def test_tunnels_drawn_uniformly_and_spawns_in_region() -> None:
         seen[info["tunnel"]] = seen.get(info["tunnel"], 0) + 1
         r = env.tunnel.spawn["test"]
         assert r.x[0] <= info["position"][0] <= r.x[1] and r.y[0] <= info["position"][1] <= r.y[1]
-    assert set(seen) == set(parse_tunnels("1-6"))
+    assert set(seen) == {"basic", "three", "narrow", "four", "wide", "baffles"}  # paper 1-6
     assert min(seen.values()) >= 8  # 20 expected each
-
-
-def test_parse_tunnels() -> None:
-    assert parse_tunnels("1-3") == ("basic", "three", "narrow")
-    assert parse_tunnels("basic,7") == ("basic", "empty")
-    assert len(parse_tunnels("all")) == 8
-    with pytest.raises(ValueError, match="unknown tunnel"):
-        parse_tunnels("1,nope")
 
 
 def test_options_frame_stack_camera_generated_and_render() -> None:

@@ -14,7 +14,7 @@ import jsbsim
 import numpy as np
 import pytest
 
-import vehicle
+import vehicle.airframe
 from vehicle.airframe.fdm import FT, LBF, quiet_jsbsim
 from vehicle.airframe.params import SPECS, load_params, to_si
 
@@ -28,9 +28,9 @@ T_MAX = KT * OMEGA_MAX**2  # N per rotor
 
 
 def bare_fdm(dt: float = 1 / 300) -> jsbsim.FGFDMExec:
-    """JSBSim with only vehicle/ as root and none of our Python."""
+    """JSBSim with only vehicle/airframe/ as root and none of our Python."""
     with quiet_jsbsim():
-        fdm = jsbsim.FGFDMExec(str(vehicle.ROOT_DIR), None)
+        fdm = jsbsim.FGFDMExec(root_dir=str(vehicle.airframe.ROOT_DIR))
         fdm.set_debug_level(0)
         fdm.set_dt(dt)  # before loading: the FCS PIDs take their time step at load
         assert fdm.load_model("quad450")
@@ -38,7 +38,7 @@ def bare_fdm(dt: float = 1 / 300) -> jsbsim.FGFDMExec:
 
 
 def test_jsbsim_directory_layout():
-    root = vehicle.ROOT_DIR
+    root = vehicle.airframe.ROOT_DIR
     assert (root / "aircraft" / "quad450" / "quad450.xml").is_file()
     assert (root / "systems" / "quad450-autopilot.xml").is_file()
     assert (root / "systems" / "quad450-rotors.xml").is_file()
@@ -68,7 +68,7 @@ def test_bare_jsbsim_loads_and_hovers_on_xml_defaults():
 
 
 def _xml_defaults() -> dict[str, float]:
-    text = (vehicle.ROOT_DIR / "systems" / "quad450-autopilot.xml").read_text()
+    text = (vehicle.airframe.ROOT_DIR / "systems" / "quad450-autopilot.xml").read_text()
     pattern = r'<property value="([^"]+)">\s*(ap/param/\S+)\s*</property>'
     return {m.group(2): float(m.group(1)) for m in re.finditer(pattern, text)}
 
@@ -96,7 +96,7 @@ def test_rotor_figures_match_the_public_coefficients():
 
 def test_collision_radius_is_the_rotor_disk_envelope():
     # motor axes 0.225 m from the centre plus a 9" (0.2286 m) propeller's radius
-    assert vehicle.Quadrotor().radius == pytest.approx(0.225 + 0.2286 / 2, abs=1e-3)
+    assert vehicle.airframe.Quadrotor().radius == pytest.approx(0.225 + 0.2286 / 2, abs=1e-3)
 
 
 def test_thrust_and_drag_torque_act_where_they_should():

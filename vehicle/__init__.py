@@ -1,34 +1,15 @@
-"""The vehicle: ``airframe/`` (JSBSim physics + flight controller) and ``autopilot/`` (the
-simulated ArduCopter that flies it over MAVLink), separated as ArduPilot separates its
-``SIM_*`` physics from its ``AC_*`` control and ``GCS_*`` protocol.
+"""The vehicle: a JSBSim quadrotor (``airframe``) and the ArduCopter that flies it (``autopilot``).
+
+The two are separated as ArduPilot separates its ``SIM_*`` physics and ``AC_*`` control from
+its ``GCS_*`` protocol: ``airframe`` never imports ``autopilot``, and nothing here imports
+``bee_sitl`` or ``tunnels``.
 
 The airframe's names are re-exported here (``from vehicle import Quadrotor``); the autopilot
 is imported on its own (``from vehicle.autopilot import Autopilot``), so code that only flies
 the airframe never loads pymavlink.
 """
 
-from vehicle.airframe import (
-    DEFAULT_PARAM_FILE,
-    FDM,
-    MODEL,
-    ROOT_DIR,
-    FlightController,
-    Phase,
-    Quadrotor,
-    State,
-    load_params,
-    to_si,
-)
+from vehicle import airframe as _airframe
+from vehicle.airframe import *  # noqa: F403  (the airframe's names, listed once: its __all__)
 
-__all__ = [
-    "DEFAULT_PARAM_FILE",
-    "FDM",
-    "MODEL",
-    "ROOT_DIR",
-    "FlightController",
-    "Phase",
-    "Quadrotor",
-    "State",
-    "load_params",
-    "to_si",
-]
+__all__ = list(_airframe.__all__)

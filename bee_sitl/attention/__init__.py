@@ -1,1 +1,1 @@
-"""Attention: SHAP explanations of each agent, the paper's finding measured, its figures."""
+"""Attention: SHAP per agent (engine, agents), the finding (finding), figures, `analyse` command."""

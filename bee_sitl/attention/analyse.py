@@ -3,18 +3,22 @@
 Reads the MCAP recording, keeps the frames the onboard policy acted on (those a command
 answered; all airborne frames if no commands were recorded), checks every checkpoint against
 the recording's camera, explains the frames with SHAP for **each** agent separately
-(bee_sitl.attention), and writes the paper's figures, an animation and the finding as JSON.
+(`agents`), measures the finding (`finding`), and writes the paper's figures (`figures`), an
+animation and the finding as JSON.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from bee_sitl.attention.engine import ENGINES
+from bee_sitl.config import option
 from bee_sitl.jsonfile import write_json
 from bee_sitl.learning.checkpoint import read_meta
 from bee_sitl.recording.reader import Recording, read
@@ -59,14 +63,45 @@ def pick_frame(rec: Recording, idx: list[int], tunnel: Any) -> int:
     return best
 
 
-def run(recording: str, policies: list[str], out: str = "figures", background: int | None = None,
-        sigma: float = 1.0, seed: int = 0, jobs: int | None = None, tunnel: str | None = None,
-        edge_px: int = 1, animate: bool = True, engine: str = "batched") -> dict[str, Any]:
+@dataclass
+class AnalyseConfig:
+    """``bee-sitl analyse``: every default here is the command's default."""
+
+    recording: str = field(default="", metadata=option(
+        "an .mcap file from `bee-sitl record` / sitl.py --record", flag="recording"))
+    policy: tuple[str, ...] = field(default=(), metadata=option(
+        "a checkpoint; give it once per agent (default: the shipped four)", repeat=True))
+    out: str = field(default="figures", metadata=option("output folder"))
+    background: int | None = field(default=None, metadata=option(
+        "background frames (default: 10 %% of the flown frames)", parse=int, minimum=1))
+    sigma: float = field(default=1.0, metadata=option("Gaussian smoothing, px", minimum=0))
+    edge_px: int = field(default=1, metadata=option(
+        "pixels within this of a flow edge count as the discontinuity", minimum=0))
+    tunnel: str | None = field(default=None, metadata=option(
+        "tunnel of the recording (default: from its state)"))
+    seed: int = field(default=0, metadata=option("draws the background frames"))
+    jobs: int | None = field(default=None, metadata=option(
+        "agents explained at once (default: one per core)", parse=int, minimum=1))
+    animate: bool = field(default=True, metadata=option("skip the GIF",
+                                                        flag="--no-animation"))
+    engine: str = field(default="batched", metadata=option(
+        "batched: DeepExplainer's rules in batches, checked against shap; "
+        "shap: shap.DeepExplainer itself", choices=ENGINES))
+
+
+def run(cfg: AnalyseConfig) -> dict[str, Any]:
+    """Analyse one recording with cfg.policy (default: the shipped agents); what it wrote and
+    found (attention.json)."""
     import tunnels
-    from bee_sitl.attention import engine as attention
-    from bee_sitl.attention import figures as attention_plots
+    from bee_sitl.attention import figures
+    from bee_sitl.attention.agents import analyse_agents
+    from bee_sitl.attention.finding import finding
+    from bee_sitl.learning.checkpoint import shipped_agents
     from bee_sitl.viz import plots
 
+    policies = list(cfg.policy) or [str(p) for p in shipped_agents()]
+    recording, out, tunnel, background = cfg.recording, cfg.out, cfg.tunnel, cfg.background
+    sigma, seed, jobs, edge_px, engine = cfg.sigma, cfg.seed, cfg.jobs, cfg.edge_px, cfg.engine
     if not policies:
         raise ValueError("no --policy given; pass the four agents, e.g. --policy a.zip "
                          "--policy b.zip ...")
@@ -80,10 +115,10 @@ def run(recording: str, policies: list[str], out: str = "figures", background: i
     check_policies(policies, obs.shape[1:], recording)
     world = tunnels.load(tunnel or rec.tunnel or "basic")
     n_bg = background or max(1, round(0.1 * len(idx)))
-    res = attention.analyse_agents(policies, obs, background=n_bg, sigma=sigma, seed=seed,
-                                   jobs=jobs, engine=engine)
+    res = analyse_agents(policies, obs, background=n_bg, sigma=sigma, seed=seed, jobs=jobs,
+                         engine=engine)
     maps, mean = res["maps"], res["mean"]
-    finding = attention.finding(maps, mean, obs, k=edge_px)
+    found = finding(maps, mean, obs, k=edge_px)
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     k = pick_frame(rec, idx, world)
@@ -92,21 +127,21 @@ def run(recording: str, policies: list[str], out: str = "figures", background: i
     pose = np.array([*f.position, f.euler[2]])
     fov = float(read_meta(policies[0])["env"]["camera"]["fov_deg"])
     path_so_far = np.array([rec.frames[i].position[:2] for i in idx[:j + 1]])
-    written = [plots.save(attention_plots.paper_figure(world, pose, obs[j], mean[j], fov,
-                                                      trajectory=path_so_far),
+    written = [plots.save(figures.paper_figure(world, pose, obs[j], mean[j], fov,
+                                               trajectory=path_so_far),
                           outdir / "attention_frame.png"),
-               plots.save(attention_plots.agents_figure(maps[:, j], obs[j]),
+               plots.save(figures.agents_figure(maps[:, j], obs[j]),
                           outdir / "attention_agents.png")]
-    if animate:
+    if cfg.animate:
         poses = np.array([[*rec.frames[i].position, rec.frames[i].euler[2]] for i in idx])
         gif = outdir / "attention.gif"
-        attention_plots.animation(gif, world, poses, obs, mean, fov_deg=fov)
+        figures.animation(gif, world, poses, obs, mean, fov_deg=fov)
         written.append(gif)
     result = {"recording": str(recording), "tunnel": world.name, "frames": len(idx),
               "background": n_bg, "sigma_px": sigma, "edge_px": edge_px, "engine": engine,
               "additivity_error": [float(e) for e in res["additivity_error"]],
               "policies": [str(p) for p in policies], "example_frame_seq": int(f.seq),
-              "cut": rec.cut, "finding": finding}
+              "cut": rec.cut, "finding": found}
     write_json(outdir / "attention.json", result)
     written.append(outdir / "attention.json")
     result["written"] = [str(w) for w in written]

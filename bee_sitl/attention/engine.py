@@ -1,4 +1,4 @@
-"""SHAP attention: where in the optic flow each agent "looks", and the paper's finding, measured.
+"""SHAP engine: DeepSHAP values of one agent's deterministic action, and the maps made of them.
 
 Explanations are DeepSHAP values of the deterministic action (the Gaussian's mean, both
 components) of `policy.MeanAction`, against a background of frames from the same flight, as in
@@ -6,36 +6,30 @@ the paper. Two engines compute the same numbers:
 
 - ``"shap"``: ``shap.DeepExplainer`` itself. Per frame and per output it runs a forward and
   a backward pass over the frame tiled against the whole background plus the background,
-  re-running the background half every time. Four agents × 600 frames × 60 background frames
-  take ≈ 108 s on 2 cores, over the 60 s budget.
+  re-running the background half every time, which is too slow for the analysis's budget.
 - ``"batched"`` (default): DeepExplainer's own rules for this network's layers — linear layers
   pass multipliers through, ReLU and Tanh use the rescale rule Δout/Δin (the local gradient
   where |Δin| < 1e-6), MaxPool2d uses shap's max-pool rule (|Δin| < 1e-7 → 0) — written out
   for batches of (frame, background) pairs: the background's forward pass is done once, both
   outputs share one pass, and the first conv's per-pair transposed convolutions are
-  regrouped into one batched matmul (`_conv_input_phi`). Same float32 arithmetic, ≈ 25 s
-  for the case above. Tests compare it with ``shap.DeepExplainer`` (≤ 1e-6; measured
-  ≈ 1e-7 on all four shipped agents), so a change in shap's rules would show up.
+  regrouped into one batched matmul (`_conv_input_phi`). Same float32 arithmetic. Tests
+  compare it with ``shap.DeepExplainer`` (to 1e-6), so a change in shap's rules would show up.
+  Timings and the agreement measured: docs/design-notes.md, "SHAP: DeepExplainer's rules,
+  batched".
 
 Either way the values are additive: per frame and output, the sum over channels and pixels plus
 ``expected_value`` (the mean output over the background) is the network's output; ``explain``
 checks that itself (shap's own check is off: it is slower and its message is less clear).
 
-Aggregation follows PAPER.md: |SHAP| summed over outputs and channels → one map per frame,
-Gaussian smoothing, mean over agents, each agent explained separately (the original code
-explained one agent four times).
+`attention_map` aggregates as PAPER.md does: |SHAP| summed over outputs and channels → one map
+per frame, Gaussian-smoothed. Several agents at once: `bee_sitl.attention.agents`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import queue as queue_mod
 import warnings
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -43,8 +37,7 @@ import numpy as np
 from scipy import ndimage
 
 ENGINES = ("batched", "shap")
-ADDITIVITY_ATOL = 1e-4  # sum(SHAP) + E[f] vs f; float32 DeepSHAP lands near 1e-6
-EDGE_RATIO = 1.5  # neighbouring magnitudes differing by more than this factor form a flow edge
+ADDITIVITY_ATOL = 1e-4  # sum(SHAP) + E[f] vs f; float32 DeepSHAP lands well inside it
 PAIRS_PER_CHUNK = 120  # (frame, output, background) triples per batched step: measured fastest
 
 Progress = Callable[[int, int], None]
@@ -243,7 +236,7 @@ def _conv_input_phi(conv: Any, g: Any, x: Any, patches: Any, shape: tuple) -> An
     g (O, B, M, Co, h, w) are the multipliers at the first conv's output. By linearity,
     mean_m convᵀ(g_m) ⊙ x = convᵀ(mean_m g_m) ⊙ x, and Σ_m convᵀ(g_m) ⊙ b_m is the fold of
     Σ_o W[o] · (Σ_m g_m[o, q] · patch_m[q]) over output positions q: one batched matmul over
-    q instead of O·B·M transposed convolutions (the dominant cost, ≈ 4× less time).
+    q instead of O·B·M transposed convolutions (the dominant cost).
     """
     import torch
     from torch.nn import functional as fn
@@ -361,236 +354,3 @@ def background_indices(n_frames: int, background: int | float | Sequence[int] | 
     if idx.ndim != 1 or len(idx) == 0 or idx.min() < 0 or idx.max() >= n_frames:
         raise ValueError(f"background indices must be a non-empty list in 0..{n_frames - 1}")
     return idx
-
-
-# ---- several agents, in parallel -----------------------------------------------------------
-_QUEUE: Any = None  # progress queue of a worker process
-
-
-def _init_worker(q: Any) -> None:
-    global _QUEUE
-    _QUEUE = q
-
-
-def _agent_job(a: int, policy: str, frames: np.ndarray, bg_idx: np.ndarray, sigma: float,
-               engine: str, on_progress: Progress | None = None) -> dict[str, Any]:
-    """One agent's explanation, reduced to what the analysis keeps (SHAP values are large)."""
-    q = _QUEUE
-    cb = on_progress or ((lambda d, t: q.put((a, d, t))) if q is not None else None)
-    net = mean_action_net(policy)
-    bg = frames[bg_idx]
-    sv = explain(net, frames, bg, engine=engine, progress=cb, check_additivity=False)
-    outputs, ev = mean_action(net, frames), expected_value(net, bg)
-    mass = np.abs(sv).sum(axis=(0, 3, 4), dtype=np.float64)  # (O, C)
-    return {"map": attention_map(sv, sigma), "expected_value": ev, "outputs": outputs,
-            "additivity_error": additivity_error(sv, outputs, ev),
-            "channel_share": mass.sum(0) / mass.sum(), "output_share": mass.sum(1) / mass.sum()}
-
-
-def analyse_agents(policies: Sequence[str | Path], frames: np.ndarray, *,
-                   background: int | float | Sequence[int] | np.ndarray = 0.1,
-                   sigma: float = 1.0, seed: int = 0, jobs: int | None = 2,
-                   engine: str = "batched",
-                   progress: bool | Callable[[int, int, int], None] = True) -> dict[str, Any]:
-    """Explain the frames with each agent separately; maps per agent and their mean.
-
-    background: a count, a fraction of the frames (the paper: 0.1) or frame indices, drawn
-    with `seed`, the same frames for every agent. jobs agents run at once in spawned processes
-    (None: one per core; 1: in this process). progress: True for a tqdm bar per agent, or a
-    callable (agent, done, total). Returns maps (A, N, H, W), mean (N, H, W), background
-    (indices), expected_values (A, 2), outputs (A, N, 2), additivity_error (A,), and each
-    agent's share of |SHAP| per channel (A, C) and per output (A, 2). Fails if any agent's
-    values are not additive within ADDITIVITY_ATOL.
-    """
-    paths = [str(p) for p in policies]
-    if not paths:
-        raise ValueError("no policies to analyse")
-    frames = _f32(frames)
-    bg_idx = background_indices(len(frames), background, seed)
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(paths)))
-    bars, report = _progress(progress, len(paths), len(frames))
-    try:
-        if jobs == 1:
-            results = [_agent_job(a, p, frames, bg_idx, sigma, engine,
-                                  (lambda d, t, a=a: report(a, d, t)))
-                       for a, p in enumerate(paths)]
-        else:
-            results = _run_parallel(paths, frames, bg_idx, sigma, engine, jobs, report)
-    finally:
-        for b in bars:
-            b.close()
-    errs = np.array([r["additivity_error"] for r in results])
-    if errs.max() > ADDITIVITY_ATOL:
-        bad = int(errs.argmax())
-        raise RuntimeError(f"{paths[bad]}: SHAP values miss the network output by "
-                           f"{errs[bad]:.2e} (> {ADDITIVITY_ATOL:g})")
-    maps = np.stack([r["map"] for r in results])
-    return {"policies": paths, "maps": maps, "mean": maps.mean(axis=0), "background": bg_idx,
-            "sigma": float(sigma), "seed": int(seed), "engine": engine,
-            "expected_values": np.stack([r["expected_value"] for r in results]),
-            "outputs": np.stack([r["outputs"] for r in results]),
-            "additivity_error": errs,
-            "channel_share": np.stack([r["channel_share"] for r in results]),
-            "output_share": np.stack([r["output_share"] for r in results])}
-
-
-def _progress(progress: bool | Callable[[int, int, int], None], n_agents: int,
-              n_frames: int) -> tuple[list[Any], Callable[[int, int, int], None]]:
-    if callable(progress):
-        return [], progress
-    if not progress:
-        return [], lambda a, d, t: None
-    from tqdm import tqdm
-
-    bars = [tqdm(total=n_frames, desc=f"SHAP agent {a}", unit="frame", position=a,
-                 leave=True, dynamic_ncols=True) for a in range(n_agents)]
-
-    def report(a: int, done: int, total: int) -> None:
-        bars[a].n = done
-        bars[a].refresh()
-
-    return bars, report
-
-
-def _run_parallel(paths: list[str], frames: np.ndarray, bg_idx: np.ndarray, sigma: float,
-                  engine: str, jobs: int,
-                  report: Callable[[int, int, int], None]) -> list[dict[str, Any]]:
-    import multiprocessing as mp
-
-    ctx = mp.get_context("spawn")  # fork would copy torch's thread pools and locks
-    q = ctx.Queue()
-    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
-                             initargs=(q,)) as pool:
-        futures = [pool.submit(_agent_job, a, p, frames, bg_idx, sigma, engine)
-                   for a, p in enumerate(paths)]
-        while not all(f.done() for f in futures):
-            with contextlib.suppress(queue_mod.Empty):
-                report(*q.get(timeout=0.2))
-        try:
-            results = [f.result() for f in futures]
-        except BrokenProcessPool as exc:
-            raise RuntimeError(
-                "a SHAP worker process died; if analyse_agents runs from a script, guard the "
-                "script with `if __name__ == '__main__':` (workers are spawned and re-import "
-                "it), or pass jobs=1") from exc
-    while True:  # the last reports may arrive after the results
-        try:
-            report(*q.get_nowait())
-        except queue_mod.Empty:
-            break
-    return results
-
-
-# ---- the finding ---------------------------------------------------------------------------
-def flow_edges(frames: np.ndarray, ratio: float = EDGE_RATIO) -> np.ndarray:
-    """(N, H, W) bool: pixels on a flow discontinuity, from the magnitude channel (0).
-
-    Two 4-neighbours (left/right or up/down) form an edge if exactly one of them has zero flow
-    (sky next to a surface) or both move and their magnitudes differ by more than `ratio`
-    (default 1.5×; a depth step, e.g. a column in front of a wall). Both pixels of the pair are
-    edge pixels. Assumes channel 0 is |flow|/f (not the log option).
-    """
-    mag = np.asarray(frames)[:, 0]
-    edge = np.zeros(mag.shape, bool)
-    for axis in (1, 2):
-        a = np.take(mag, range(mag.shape[axis] - 1), axis=axis)
-        b = np.take(mag, range(1, mag.shape[axis]), axis=axis)
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
-        pair = ((a == 0) != (b == 0)) | ((lo > 0) & (hi > ratio * lo))
-        sl_a = [slice(None)] * 3
-        sl_b = [slice(None)] * 3
-        sl_a[axis], sl_b[axis] = slice(0, -1), slice(1, None)
-        edge[tuple(sl_a)] |= pair
-        edge[tuple(sl_b)] |= pair
-    return edge
-
-
-def discontinuity_mask(frames: np.ndarray, k: int = 1, ratio: float = EDGE_RATIO) -> np.ndarray:
-    """(N, H, W) bool: pixels within k px (Chebyshev: a (2k+1)² square) of a flow edge."""
-    edge = flow_edges(frames, ratio)
-    if k <= 0:
-        return edge
-    return ndimage.binary_dilation(edge, structure=np.ones((1, 2 * k + 1, 2 * k + 1), bool))
-
-
-def _pearson(a: np.ndarray, b: np.ndarray) -> float:
-    a = np.asarray(a, np.float64).ravel()
-    b = np.asarray(b, np.float64).ravel()
-    a, b = a - a.mean(), b - b.mean()
-    den = math.sqrt(float(a @ a) * float(b @ b))
-    return float(a @ b / den) if den > 0 else math.nan
-
-
-def _density_ratio(att: np.ndarray, mask: np.ndarray) -> float:
-    n_on, n_off = int(mask.sum()), int((~mask).sum())
-    if n_on == 0 or n_off == 0:
-        return math.nan
-    on = float(att[mask].sum(dtype=np.float64)) / n_on
-    off = float(att[~mask].sum(dtype=np.float64)) / n_off
-    if off == 0:
-        return math.inf if on > 0 else math.nan
-    return on / off
-
-
-def _halves(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame totals of the left and right image halves (the middle column of odd widths
-    in neither)."""
-    w = a.shape[-1]
-    left = a[..., : w // 2].sum(axis=(-2, -1), dtype=np.float64)
-    right = a[..., w - w // 2:].sum(axis=(-2, -1), dtype=np.float64)
-    return left, right
-
-
-def _measures(att: np.ndarray, mag: np.ndarray, mask: np.ndarray) -> dict[str, float]:
-    total = float(att.sum(dtype=np.float64))
-    left, right = _halves(att)
-    mleft, mright = _halves(mag)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        asym = (left - right) / (left + right)
-        masym = (mleft - mright) / (mleft + mright)
-    ok = np.isfinite(asym) & np.isfinite(masym)
-    lr = float(left.sum() + right.sum())
-    return {
-        "edge_ratio": _density_ratio(att, mask),
-        "edge_mass_share": float(att[mask].sum(dtype=np.float64)) / total if total > 0
-        else math.nan,
-        "magnitude_corr": _pearson(att, mag),
-        "left_share": float(left.sum()) / lr if lr > 0 else math.nan,
-        "lr_asymmetry_corr": _pearson(asym[ok], masym[ok]) if ok.sum() > 1 else math.nan,
-    }
-
-
-def finding(maps: np.ndarray, mean: np.ndarray, frames: np.ndarray, k: int = 1,
-            ratio: float = EDGE_RATIO) -> dict[str, Any]:
-    """The paper's finding as numbers, per agent ("agent0", …) and for the mean map ("mean").
-
-    For each attention map set (N, H, W), over all pixels of all frames:
-    - edge_ratio: mean attention per pixel on flow discontinuities (within k px of a flow edge,
-      see `flow_edges`) over the mean attention per pixel elsewhere. 1 = no preference;
-      inf if all attention is on discontinuities.
-    - edge_mass_share: the fraction of all attention that lies on discontinuities (compare
-      with discontinuity_pixel_share, the fraction of pixels that do).
-    - magnitude_corr: Pearson correlation of attention with the flow magnitude (channel 0).
-    - left_share: attention in the left image half over both halves (0.5 = balanced).
-    - lr_asymmetry_corr: across frames, Pearson correlation of attention's (L − R)/(L + R)
-      with the flow magnitude's: > 0 when attention follows the side with more flow (the
-      nearer wall), as a centring agent's would.
-    Plain floats (nan where undefined), so json.dumps writes it (as NaN / Infinity).
-    """
-    maps, mean, frames = np.asarray(maps), np.asarray(mean), np.asarray(frames)
-    if maps.ndim != 4 or mean.shape != maps.shape[1:] or frames.shape[0] != mean.shape[0] or \
-            frames.shape[2:] != mean.shape[1:]:
-        raise ValueError(f"maps {maps.shape}, mean {mean.shape}, frames {frames.shape}: need "
-                         "(A, N, H, W), (N, H, W) and (N, C, H, W)")
-    mask = discontinuity_mask(frames, k, ratio)
-    mag = frames[:, 0]
-    out: dict[str, Any] = {
-        "k_px": int(k), "edge_rule": f"4-neighbours with |flow| ratio > {ratio:g} or one zero",
-        "frames": len(frames),
-        "discontinuity_pixel_share": float(mask.mean()) if mask.size else math.nan,
-        "flow_left_share": _measures(mag, mag, mask)["left_share"],
-    }
-    for a, m in enumerate(maps):
-        out[f"agent{a}"] = _measures(m, mag, mask)
-    out["mean"] = _measures(mean, mag, mask)
-    return out

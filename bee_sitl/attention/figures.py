@@ -3,7 +3,7 @@ side; an animation over a whole flight.
 
 Observations are the agent's own (C, H, W) input; the flow shown is rebuilt from it as
 channel 0 × (channel 1, channel 2) = (u̇, v̇)/f, so `plots.draw_flow` with f = 1 labels it
-correctly in rad/s. Flow edges (`attention.flow_edges`) are overlaid faintly on the attention
+correctly in rad/s. Flow edges (`finding.flow_edges`) are overlaid faintly on the attention
 maps so one can see whether attention sits on them. Image left is the vehicle's port side.
 """
 
@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.quiver import Quiver
 
-from bee_sitl.attention.engine import flow_edges
+from bee_sitl.attention.finding import flow_edges
 from bee_sitl.viz import plots
 from tunnels import Tunnel
 
@@ -127,7 +127,7 @@ def animation(path: str | Path, tunnel: Tunnel, poses: np.ndarray, obs: np.ndarr
 
     poses (N, 4): x, y, z, yaw (rad). One colour scale for the whole flight. The static parts
     (tunnel, axes, colour bars) are drawn once and only the moving artists are redrawn on top
-    (blitting), ≈ 10× faster than matplotlib.animation redrawing every tick label per frame;
+    (blitting), much faster than matplotlib.animation redrawing every tick label per frame;
     Pillow writes the GIF, as matplotlib's PillowWriter would.
     """
     from PIL import Image

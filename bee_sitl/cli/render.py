@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 import tunnels
 from bee_sitl.camera import CameraConfig, FlowCamera, Frame, yaw_matrix
+from bee_sitl.config import option
 from tunnels import Tunnel
 
 
-def parse_numbers(text: str, count: int, option: str, meaning: str) -> np.ndarray:
+def parse_numbers(text: str, count: int, flag: str, meaning: str) -> np.ndarray:
     """'1,2,3' -> array; one clear line on anything else."""
     try:
         values = [float(v) for v in text.split(",")]
@@ -20,19 +22,8 @@ def parse_numbers(text: str, count: int, option: str, meaning: str) -> np.ndarra
         values = []
     if len(values) != count or not all(math.isfinite(v) for v in values):
         raise ValueError(
-            f"{option} {text!r}: expected {meaning} ({count} numbers, comma-separated)")
+            f"{flag} {text!r}: expected {meaning} ({count} numbers, comma-separated)")
     return np.array(values)
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """'80x60' -> (80, 60) as width, height."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 80x60") from None
-    if w < 2 or h < 2:
-        raise ValueError(f"--size {text!r}: need at least 2x2 pixels")
-    return w, h
 
 
 def render_frame(tunnel: Tunnel, camera: FlowCamera, pose: np.ndarray,
@@ -69,15 +60,29 @@ def write_png(path: str | Path, frame: Frame, camera: FlowCamera, pose: np.ndarr
     return plots.save(fig, path)
 
 
-def run(tunnel: str, pose: str, velocity: str, size: str, out: str, png: str | None,
-        log_magnitude: bool = False) -> str:
-    t = tunnels.load(tunnel)
-    p = parse_numbers(pose, 4, "--pose", "X,Y,Z,YAW in metres (NED, z down) and degrees")
-    v = parse_numbers(velocity, 3, "--velocity", "VX,VY,VZ in m/s (NED)")
-    w, h = parse_size(size)
-    cam = FlowCamera(CameraConfig(width=w, height=h, log_magnitude=log_magnitude))
+@dataclass
+class RenderConfig:
+    """``bee-sitl render``: one frame from a pose and a velocity."""
+
+    tunnel: str = field(default="basic", metadata=option("tunnel name (e.g. basic), index or path"))
+    pose: str = field(default="", metadata=option(
+        "X,Y,Z,YAW: NED metres (z=-1.5 is 1.5 m up), degrees", required=True))
+    velocity: str = field(default="0,0,0", metadata=option("VX,VY,VZ in m/s, NED"))
+    camera: CameraConfig = field(default_factory=CameraConfig)  # CLI: --size, --log-magnitude
+    out: str = field(default="", metadata=option("output .npz (depth, flow, obs, ...)",
+                                                 required=True))
+    png: str | None = field(default=None, metadata=option(
+        "also write a picture: top view + flow heatmap with arrows"))
+
+
+def run(cfg: RenderConfig) -> str:
+    """Render, write the .npz (and the picture); returns the line to print."""
+    t = tunnels.load(cfg.tunnel)
+    p = parse_numbers(cfg.pose, 4, "--pose", "X,Y,Z,YAW in metres (NED, z down) and degrees")
+    v = parse_numbers(cfg.velocity, 3, "--velocity", "VX,VY,VZ in m/s (NED)")
+    cam = FlowCamera(cfg.camera)
     frame = render_frame(t, cam, p, v)
-    paths = [write_npz(out, frame, cam, p, v, t)]
-    if png:
-        paths.append(write_png(png, frame, cam, p, v, t))
+    paths = [write_npz(cfg.out, frame, cam, p, v, t)]
+    if cfg.png:
+        paths.append(write_png(cfg.png, frame, cam, p, v, t))
     return "wrote " + ", ".join(str(x) for x in paths)

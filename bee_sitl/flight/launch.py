@@ -15,12 +15,13 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-FIGURES = Path("figures")
+from bee_sitl.config import option
 
 
 def free_port() -> int:
@@ -53,39 +54,47 @@ class Children:
                 p.wait()
 
 
+@dataclass
+class LaunchConfig:
+    """``scripts/sitl.py``: one closed-loop flight; every default here is the script's."""
+
+    policy: str | None = field(default=None, metadata=option(
+        "checkpoint .zip (default: a shipped agent)"))
+    tunnel: str = field(default="basic", metadata=option("tunnel name, index or path"))
+    lockstep: bool = field(default=False, metadata=option(
+        "deterministic, as fast as the processes allow"))
+    speedup: float = field(default=1.0, metadata=option("real time x N", positive=True))
+    seed: int = field(default=0, metadata=option("draws the spawn point"))
+    start: str = field(default="ground", metadata=option(
+        "take off from the floor, or start hovering at the spawn", choices=("ground", "air")))
+    vehicle: str = field(default="1", metadata=option("Zenoh keys bee/<vehicle>/..."))
+    record: str | None = field(default=None, metadata=option(
+        "also record the flight (frames, state, commands) to this MCAP file"))
+    out: str = field(default="figures", metadata=option("folder for the trajectory figure"))
+    timeout: float = field(default=600.0, metadata=option("wall seconds before giving up",
+                                                          positive=True))
+
+
 def parser() -> argparse.ArgumentParser:
+    from bee_sitl.config import add_options
+
     ap = argparse.ArgumentParser(prog="sitl.py", description=__doc__)
-    ap.add_argument("--policy", help="checkpoint .zip (default: a shipped agent)")
-    ap.add_argument("--tunnel", default="basic", help="tunnel name, index or path (basic)")
+    add_options(ap, LaunchConfig, skip=("lockstep", "speedup"))
     mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", action="store_true", help="deterministic, as fast as possible")
-    mode.add_argument("--speedup", type=float, default=None, help="real time x N (default 1)")
-    ap.add_argument("--seed", type=int, default=0, help="draws the spawn point (0)")
-    ap.add_argument("--start", choices=("ground", "air"), default="ground",
-                    help="take off from the floor (default) or start hovering at the spawn")
-    ap.add_argument("--vehicle", default="1", help="Zenoh keys bee/<vehicle>/... (1)")
-    ap.add_argument("--record", help="also record the flight (frames, state, commands) to MCAP")
-    ap.add_argument("--out", default=str(FIGURES), help="folder for the trajectory figure")
-    ap.add_argument("--timeout", type=float, default=600.0, help="wall seconds before giving up")
+    add_options(mode, LaunchConfig, only=("lockstep", "speedup"))
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
     import tunnels
-    from bee_sitl.learning.checkpoint import read_meta, shipped_agents
+    from bee_sitl.config import build
+    from bee_sitl.learning.checkpoint import default_policy, read_meta
 
     try:
+        args = build(LaunchConfig, parser().parse_args(argv))
         world = tunnels.load(args.tunnel)
-        policy = args.policy
-        if policy is None:
-            agents = shipped_agents()
-            if not agents:
-                raise ValueError("no shipped agents in this install; give --policy ckpt.zip")
-            policy = str(agents[0])
+        policy = args.policy or str(default_policy())
         meta = read_meta(policy)
-        if args.speedup is not None and args.speedup <= 0:
-            raise ValueError(f"--speedup {args.speedup}: must be positive")
     except (ValueError, OSError) as exc:
         print(f"sitl.py: error: {exc}", file=sys.stderr)
         return 2
@@ -94,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     mav, zen = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zen}"
     py = [sys.executable, "-m", "bee_sitl.cli"]
-    timing = ["--lockstep"] if args.lockstep else ["--speedup", str(args.speedup or 1.0)]
+    timing = ["--lockstep"] if args.lockstep else ["--speedup", str(args.speedup)]
     result_file = Path(tempfile.mkstemp(prefix="bee-fly-", suffix=".json")[1])
     children = Children()
 
@@ -145,8 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
-def report(world: Any, res: dict[str, Any], out: Path, args: argparse.Namespace) -> None:
-    from bee_sitl.learning.evaluate import Episode, min_clearance
+def report(world: Any, res: dict[str, Any], out: Path, args: LaunchConfig) -> None:
+    from bee_sitl.scene import min_clearance
     from bee_sitl.viz import plots
 
     traj = np.array(res["trajectory"]) if res["trajectory"] else np.zeros((0, 3))
@@ -154,10 +163,8 @@ def report(world: Any, res: dict[str, Any], out: Path, args: argparse.Namespace)
     print(f"outcome: {res['outcome']}  time {res['time']:.2f} s  min clearance "
           f"{clearance:.2f} m  frames {res['frames']} ({res['lost_frames']} lost)")
     if len(traj):
-        ep = Episode(tunnel=world.name, seed=args.seed, outcome=res["outcome"],
-                     steps=len(traj), time=res["time"], progress=float(np.ptp(traj[:, 0])),
-                     min_clearance=clearance, centring=np.nan, trajectory=traj)
-        fig = plots.trajectories_figure(world, [ep], f"sitl.py on {world.name}: "
+        fig = plots.trajectories_figure(world, [(traj, res["outcome"])],
+                                        f"sitl.py on {world.name}: "
                                         f"{res['outcome']} in {res['time']:.1f} s")
         path = plots.save(fig, out / f"sitl_{world.name}.png")
         print(f"wrote {path}")

@@ -3,13 +3,14 @@
 It uses only what a real ArduCopter accepts — HEARTBEAT, DO_SET_MODE GUIDED, ARM_DISARM,
 NAV_TAKEOFF, SET_POSITION_TARGET_LOCAL_NED (velocity, type_mask 0x0DC7, LOCAL_NED) and
 NAV_LAND — so ``--mavlink`` pointed at a real autopilot or ArduPilot SITL needs no change.
-The target velocity is integrated exactly as the env does (``Task.integrate``), so a policy
-flies the same task here as in training.
+The task's rules are ``bee_sitl.task``'s, the env's own: the target velocity is integrated by
+``Task.integrate`` and sent as the NED velocity of ``task.velocity_ned``, frames are stacked by
+``FrameStack``, the action is ``deterministic_action`` and the flight ends by ``judge``, so a
+policy flies the same task here as in training.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import queue
 import sys
@@ -18,20 +19,47 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from bee_sitl.config import option
 from bee_sitl.frames import DEFAULT_ENDPOINT, FlowFrame, GapCounter, encode_json, key, zenoh_config
-from bee_sitl.task import Task
+from bee_sitl.task import (
+    OBS_CHANNELS,
+    FrameStack,
+    Outcome,
+    Task,
+    deterministic_action,
+    judge,
+    velocity_ned,
+)
+from vehicle.autopilot import DEFAULT_CLIENT_URL, Mode
+from vehicle.autopilot.link import signing_key
 
 VELOCITY_ONLY = 0x0DC7  # ignore position, acceleration, yaw and yaw rate (ArduPilot docs)
-GUIDED = 4  # ArduCopter custom mode numbers
-LAND = 9
+GUIDED = int(Mode.GUIDED)  # ArduCopter's custom mode number
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_CONNECT, EXIT_LINK = 0, 1, 2, 3, 4
 
 
-def signing_key(passphrase: str) -> bytes:
-    """The 32-byte MAVLink 2 signing key of a passphrase (SHA-256, as MAVProxy's `signing`)."""
-    return hashlib.sha256(passphrase.encode()).digest()
+@dataclass
+class FlyConfig:
+    """``bee-sitl fly``: the onboard process; every default here is the command's default."""
+
+    policy: str | None = field(default=None, metadata=option(
+        "checkpoint .zip (default: shipped agent 0)"))
+    mavlink: str = field(default=DEFAULT_CLIENT_URL, metadata=option(
+        "the autopilot (pymavlink connection string)"))
+    tunnel: str = field(default="basic", metadata=option(
+        "tunnel whose goal line and bounds end the flight"))
+    vehicle: str = field(default="1", metadata=option("Zenoh keys bee/<vehicle>/..."))
+    zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
+        "Zenoh endpoint of the frame publisher (repeatable)", repeat=True))
+    signing_key: str | None = field(default=None, metadata=option(
+        "MAVLink 2 signing passphrase"))
+    result: str | None = field(default=None, metadata=option(
+        "write the outcome and trajectory as JSON here"))
+    height: float | None = field(default=None, metadata=option(
+        "flight height in m (default: the tunnel's)", parse=float, positive=True))
+    link_timeout: float = field(default=5.0, metadata=option(
+        "seconds without a heartbeat before the link counts as lost", positive=True))
+    land: bool = field(default=True, metadata=option("do not land at the end of the flight"))
 
 
 class FlyError(RuntimeError):
@@ -184,54 +212,51 @@ class Link:
         self.conn.close()
 
 
-def fly(policy: str | Path, mavlink: str, tunnel: str = "basic", vehicle: str = "1",
-        connect: list[str] | None = None, height: float | None = None, task: Task | None = None,
-        link_timeout: float = 5.0, land: bool = True, signing_key: bytes | None = None,
-        progress: bool = True) -> FlightResult:
+def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> FlightResult:
     """Fly one episode; returns the outcome, raises FlyError (with an exit code) otherwise."""
     import torch
     import zenoh
 
-    import tunnels as tunnel_world
-    from bee_sitl.learning.checkpoint import load_policy
+    import tunnels
+    from bee_sitl.learning.checkpoint import default_policy, load_policy
     from bee_sitl.learning.policy import MeanAction
 
     # Frames arrive on a Zenoh thread; a short GIL switch interval hands them to this loop at
-    # once instead of after Python's default 5 ms (measured: median latency 4.7 -> ~1 ms).
+    # once instead of after Python's default 5 ms (docs/design-notes.md, "Zenoh callbacks").
     sys.setswitchinterval(2e-4)
     torch.set_num_threads(1)
-    world = tunnel_world.load(tunnel)
-    model, meta = load_policy(policy)
+    world = tunnels.load(cfg.tunnel)
+    model, meta = load_policy(cfg.policy or default_policy())
     net = MeanAction(model.policy).eval()
     task = task or Task(**meta["env"]["task"])
-    stack = int(meta["env"]["frame_stack"])
     cam = meta["env"]["camera"]
-    want = (3, cam["height"], cam["width"])
-    height = world.flight_height if height is None else height
+    stack = FrameStack(int(meta["env"]["frame_stack"]), cam["height"], cam["width"])
+    want = (OBS_CHANNELS, cam["height"], cam["width"])
+    height = world.flight_height if cfg.height is None else cfg.height
 
-    link = Link(mavlink, signing_key=signing_key)
+    key_bytes = signing_key(cfg.signing_key) if cfg.signing_key else None
+    link = Link(cfg.mavlink, signing_key=key_bytes)
     frames: queue.Queue[FlowFrame] = queue.Queue()
-    session = zenoh.open(zenoh_config(connect=connect or [DEFAULT_ENDPOINT]))
+    session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect)))
     sub = session.declare_subscriber(
-        key(vehicle, "flow"),
+        key(cfg.vehicle, "flow"),
         lambda s: frames.put(FlowFrame.decode(s.payload.to_bytes(),
                                               s.attachment.to_bytes() if s.attachment else b"")))
-    cmd_pub = session.declare_publisher(key(vehicle, "command"))
+    cmd_pub = session.declare_publisher(key(cfg.vehicle, "command"))
     gaps = GapCounter()
     result = FlightResult(outcome="aborted")
     try:
         link.prepare(height)
-        target = np.zeros(2)
-        stacked = np.zeros((3 * stack, *want[1:]), np.float32)
+        target = task.initial_target()
         answered = -1
         t0: float | None = None
         while True:
             link.pump()
             if link.crashed:
-                result.outcome = "crash"
+                result.outcome = Outcome.CRASH
                 break
-            if not link.alive(link_timeout):
-                raise FlyError(f"lost the autopilot: no heartbeat for {link_timeout:g} s",
+            if not link.alive(cfg.link_timeout):
+                raise FlyError(f"lost the autopilot: no heartbeat for {cfg.link_timeout:g} s",
                                EXIT_LINK)
             try:
                 f = frames.get(timeout=0.05)
@@ -251,22 +276,13 @@ def fly(policy: str | Path, mavlink: str, tunnel: str = "basic", vehicle: str = 
                 t0 = f.t
             x = float(f.position[0])
             result.trajectory.append([float(v) for v in f.position])
-            if world.reached_goal(f.position):
-                result.outcome = "success"
-            elif world.out_of_bounds(f.position):
-                result.outcome = "out_of_bounds"
-            elif f.t - t0 >= task.time_limit - 1e-9:
-                result.outcome = "timeout"
-            if result.outcome != "aborted":
-                result.time = f.t - t0
+            outcome = judge(world, f.position, round((f.t - t0) / task.dt), task)
+            if outcome is not None:
+                result.outcome, result.time = outcome, f.t - t0
                 break
-            if stack > 1:
-                stacked[3:] = stacked[:-3].copy()
-            stacked[:3] = f.obs
-            with torch.no_grad():
-                action = np.clip(net(torch.as_tensor(stacked[None])).numpy()[0], -1.0, 1.0)
+            action = deterministic_action(net, stack.push(f.obs)[None])[0]
             target = task.integrate(target, action)
-            link.velocity(float(target[0]), float(target[1]), f.t)
+            link.velocity(*velocity_ned(target), f.t)
             answered = f.seq
             result.frames += 1
             cmd_pub.put(encode_json({"seq": f.seq, "t": f.t, "action": action.tolist(),
@@ -277,7 +293,7 @@ def fly(policy: str | Path, mavlink: str, tunnel: str = "basic", vehicle: str = 
         result.lost_frames = gaps.lost
         if result.time == 0.0 and t0 is not None and result.trajectory:
             result.time = len(result.trajectory) * task.dt
-        if land and result.outcome != "crash":
+        if cfg.land and result.outcome != Outcome.CRASH:
             link.velocity(0.0, 0.0, 0.0)
             link.land()
             link.wait_for(lambda: not link.armed, 60.0, "landing (disarm on touchdown)")
@@ -291,17 +307,15 @@ def fly(policy: str | Path, mavlink: str, tunnel: str = "basic", vehicle: str = 
     return result
 
 
-def run(args: Any) -> int:
+def run(cfg: FlyConfig) -> int:
     """CLI body: one line of outcome, JSON to --result, exit status by outcome."""
-    key_bytes = signing_key(args.signing_key) if getattr(args, "signing_key", None) else None
     try:
-        res = fly(args.policy, args.mavlink, tunnel=args.tunnel, vehicle=args.vehicle,
-                  connect=args.zenoh_connect, signing_key=key_bytes)
+        res = fly(cfg)
     except FlyError as exc:
         print(f"bee-sitl fly: error: {exc}", file=sys.stderr)
         return exc.code
     print(f"fly: {res.outcome} after {res.time:.2f} s, {res.frames} frames, "
           f"{res.lost_frames} lost")
-    if args.result:
-        Path(args.result).write_text(json.dumps(res.to_dict()))
-    return EXIT_OK if res.outcome == "success" else EXIT_FAILED
+    if cfg.result:
+        Path(cfg.result).write_text(json.dumps(res.to_dict()))
+    return EXIT_OK if res.outcome == Outcome.SUCCESS else EXIT_FAILED

@@ -1,14 +1,16 @@
 """`bee-sitl sim`: the world, the JSBSim airframe, the simulated autopilot and the camera.
 
 One process, one clock (simulation time). Every control period it steps the autopilot (which
-advances the airframe), checks collisions, renders the camera and publishes the flow frame on
+advances the airframe of the shared ``bee_sitl.scene``), checks collisions by the scene's rule,
+renders the camera and publishes the flow frame on
 Zenoh ``bee/<vehicle>/flow`` and the state on ``bee/<vehicle>/state``.
 
 ``--speedup N`` paces simulation time at N × wall time and applies setpoints when they arrive,
 as on a real drone. ``--lockstep`` advances one control period only after the setpoint
 answering the last frame arrived, whenever the autopilot is following setpoints (GUIDED,
-armed, airborne): deterministic, and as fast as the processes allow. While it waits it re-sends
-the last frame (same sequence number) so a subscriber that joined late still gets it.
+armed, airborne): deterministic, and as fast as the processes allow. The waiting is
+``vehicle.autopilot.lockstep``'s; here it re-sends the last frame (same sequence number) so a
+subscriber that joined late still gets it.
 """
 
 from __future__ import annotations
@@ -25,47 +27,59 @@ from typing import Any
 import numpy as np
 
 import tunnels
-from bee_sitl.camera import CameraConfig, FlowCamera
+from bee_sitl.camera import CameraConfig
+from bee_sitl.config import option
 from bee_sitl.frames import DEFAULT_ENDPOINT, FlowFrame, encode_json, key, zenoh_config
-from vehicle import Quadrotor
-from vehicle.autopilot import Autopilot
+from bee_sitl.scene import Scene
+from vehicle.autopilot import DEFAULT_URL, Autopilot
+from vehicle.autopilot.lockstep import Lockstep
 
 FREE_RUN_SPEEDUP = 10.0  # lockstep outside setpoint following (take-off, landing, idle)
-RESEND_PERIOD = 0.2  # s of wall time between re-sends of a frame nobody has answered yet
-STALL_AFTER = 3.0  # s of wall time without a setpoint before lockstep lets time run again
 
 
 @dataclass
-class SimOptions:
-    tunnel: str = "basic"
-    mavlink: str = "tcpin:127.0.0.1:5760"
-    lockstep: bool = False
-    speedup: float = 1.0
-    vehicle: str = "1"
-    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
-    start: str = "ground"  # "ground": disarmed on the floor; "air": hovering, GUIDED, armed
-    spawn: str = "test"
-    seed: int = 0
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    duration: float = math.inf  # s of simulation time, then exit
-    signing_key: bytes | None = None
-    stats: str | None = None  # write timing measurements here (JSON) on exit
+class SimConfig:
+    """``bee-sitl sim``: the world process; every default here is the command's default."""
+
+    tunnel: str = field(default="basic", metadata=option("tunnel name, index or path"))
+    mavlink: str = field(default=DEFAULT_URL, metadata=option(
+        "where the autopilot listens (pymavlink connection string)"))
+    lockstep: bool = field(default=False, metadata=option(
+        "advance only when the setpoint answering the last frame arrived"))
+    speedup: float = field(default=1.0, metadata=option("real time x N", positive=True))
+    vehicle: str = field(default="1", metadata=option("Zenoh keys bee/<vehicle>/..."))
+    listen: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
+        "Zenoh endpoint to listen on (repeatable)", flag="--zenoh-listen", repeat=True))
+    start: str = field(default="ground", metadata=option(
+        "on the floor disarmed, or hovering at the spawn in GUIDED", choices=("ground", "air")))
+    spawn: str = field(default="test", metadata=option("spawn regions",
+                                                       choices=("test", "train")))
+    seed: int = field(default=0, metadata=option("draws the spawn point"))
+    camera: CameraConfig = field(default_factory=CameraConfig)  # CLI: --size, --log-magnitude
+    duration: float = field(default=math.inf, metadata=option(
+        "simulated seconds, then exit (default: until stopped)"))
+    signing_key: str | None = field(default=None, metadata=option(
+        "MAVLink 2 signing passphrase; unsigned packets are then refused"))
+    stats: str | None = field(default=None, metadata=option(
+        "write timing measurements (JSON) here on exit"))
+    quiet: bool = field(default=False, metadata=option("no progress line"))
 
 
 class Sim:
-    def __init__(self, opt: SimOptions) -> None:
+    def __init__(self, opt: SimConfig) -> None:
         import zenoh
 
         self.opt = opt
-        self.world = tunnels.load(opt.tunnel)
-        self.quad = Quadrotor()
+        self.scene = Scene(tunnels.load(opt.tunnel), opt.camera)
+        self.world = self.scene.tunnel
+        self.quad = self.scene.quad
+        # a passphrase: the autopilot's link derives the key (vehicle.autopilot.link)
         self.autopilot = Autopilot(self.quad, url=opt.mavlink, signing_key=opt.signing_key)
         p = self.world.sample_spawn(np.random.default_rng(opt.seed), opt.spawn)
         # airborne: GUIDED and armed, as the env's episodes start; ground: STABILIZE, disarmed
         air = opt.start == "air"
         self.autopilot.reset(position=p if air else (p[0], p[1], 0.0), velocity=(0.0, 0.0, 0.0),
                              yaw=0.0, on_ground=not air)
-        self.camera = FlowCamera(opt.camera)
         self.session = zenoh.open(zenoh_config(listen=list(opt.listen)))
         self.flow_pub = self.session.declare_publisher(
             key(opt.vehicle, "flow"), congestion_control=zenoh.CongestionControl.BLOCK,
@@ -73,12 +87,12 @@ class Sim:
         self.state_pub = self.session.declare_publisher(
             key(opt.vehicle, "state"), congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE)
+        self.lockstep = Lockstep(self.autopilot, resend=self._resend)
         self.seq = -1
         self.frame: tuple[bytes, bytes] | None = None
         self.crashed: str | None = None
         self.min_clearance = math.inf
         self.stopping = False
-        self.stalled = False
         # measurements for benchmarks/sitl.py: frame -> applied setpoint latency (speedup
         # mode), and sim vs wall time while following setpoints (the episode)
         self.published_at = 0.0
@@ -90,8 +104,7 @@ class Sim:
     def publish(self) -> None:
         s = self.quad.state
         self.seq += 1
-        obs = self.camera.render(self.world, s.position, s.R_world_from_body, s.velocity,
-                                 s.body_rates).obs
+        obs = self.scene.render().obs
         self.frame = FlowFrame(self.seq, s.t, s.position, s.velocity, s.euler, obs).encode()
         self.flow_pub.put(self.frame[0], attachment=self.frame[1])
         self.published_at = time.monotonic()
@@ -103,42 +116,17 @@ class Sim:
 
     def check_collision(self) -> None:
         s = self.quad.state
-        d, code = tunnels.nearest(self.world, s.position, floor=False)
+        d, touched = self.scene.contact()
         if s.armed and not s.on_ground:
             self.min_clearance = min(self.min_clearance, d)
-        if self.crashed is None and d < self.quad.radius:
-            self.crashed = tunnels.hit_name(self.world, code)
-            self.autopilot.report_crash(self.crashed)
+        if self.crashed is None and touched is not None:
+            self.crashed = touched
+            self.autopilot.report_crash(touched)
 
-    def wait_for_setpoint(self, answered: int) -> bool:
-        """Lockstep: block until a setpoint newer than `answered` came; False if stopping.
-
-        If the onboard process goes silent, time runs on at the control rate after
-        STALL_AFTER s of wall time, so the autopilot's setpoint timeout stops the vehicle as
-        it would on a real drone (and resumes lockstep when setpoints come back).
-        """
-        start = last_send = time.monotonic()
-        # Before the first setpoint nobody can have gone silent: wait as long as it takes.
-        patience = (math.inf if self._setpoints() == 0 else
-                    self.quad.control_period if self.stalled else STALL_AFTER)
-        while self._setpoints() <= answered:
-            if self.stopping or not self.autopilot.following_setpoints:
-                return not self.stopping
-            if time.monotonic() - start > patience:
-                self.stalled = True
-                return True
-            self.autopilot.wait(0.001)
-            self.autopilot.keepalive()
-            now = time.monotonic()
-            if now - last_send > RESEND_PERIOD and self.frame is not None:
-                self.flow_pub.put(self.frame[0], attachment=self.frame[1])
-                last_send = now
-        self.stalled = False
-        return True
-
-    def _setpoints(self) -> int:
-        """Setpoints seen, valid or not: an invalid one also answers a frame (and stops)."""
-        return self.autopilot.setpoints_received + self.autopilot.setpoints_rejected
+    def _resend(self) -> None:
+        """Lockstep's re-send of the frame nobody answered yet (same sequence number)."""
+        if self.frame is not None:
+            self.flow_pub.put(self.frame[0], attachment=self.frame[1])
 
     def run(self, progress: bool = True) -> int:
         dt = self.quad.control_period
@@ -152,9 +140,9 @@ class Sim:
             if self.opt.lockstep:
                 speedup = FREE_RUN_SPEEDUP
                 if self.autopilot.following_setpoints:
-                    answered = self._setpoints()
+                    answered = self.lockstep.setpoints
                     # the frame just published is what the next setpoint answers
-                    if not self.wait_for_setpoint(answered):
+                    if not self.lockstep.wait(answered, lambda: self.stopping):
                         break
                     if answered == 0:  # the episode starts with the first setpoint
                         t_wall = time.monotonic()
@@ -162,10 +150,10 @@ class Sim:
             if not (self.opt.lockstep and self.autopilot.following_setpoints):
                 ahead = (self.quad.state.t - pace_sim) / speedup - (time.monotonic() - pace_wall)
                 if ahead > 0:
-                    seen = self._setpoints()
+                    seen = self.lockstep.setpoints
                     self.autopilot.wait(min(ahead, dt))
                     self.autopilot.poll()
-                    if self._setpoints() > seen:  # applied now: it answers the last frame
+                    if self.lockstep.setpoints > seen:  # applied now: it answers the last frame
                         self.latencies.append(time.monotonic() - self.published_at)
                     continue
             following = self.autopilot.following_setpoints
@@ -190,8 +178,10 @@ class Sim:
         self.autopilot.close()
 
 
-def run(opt: SimOptions, progress: bool = True) -> int:
+def run(opt: SimConfig) -> int:
+    """The sim process: run until stopped or opt.duration; the timing stats on exit."""
     sim = Sim(opt)
+    progress = not opt.quiet and sys.stderr.isatty()  # a log gets no carriage-return lines
 
     def stop(*_: Any) -> None:
         sim.stopping = True

@@ -63,6 +63,14 @@ def shipped_agents() -> list[Path]:
         if folder.is_dir() else []
 
 
+def default_policy() -> Path:
+    """The shipped agent a command flies when no --policy is given (agent 0)."""
+    agents = shipped_agents()
+    if not agents:
+        raise ValueError("no shipped agents in this install; give --policy ckpt.zip")
+    return agents[0]
+
+
 def load_model(ckpt: str | Path, device: str = "cpu", **kwargs: Any) -> Any:
     """``PPO.load`` with the network's classes taken from this package, not from the zip.
 

@@ -1,4 +1,5 @@
-"""Deterministic test episodes, many at once: outcomes, progress, time to goal, centring.
+"""Deterministic test episodes, many at once: outcomes, progress, time to goal, centring;
+and ``bee-sitl eval``'s table, JSON and trajectory figures.
 
 Episodes run in a small batch of envs stepped together, so the policy sees one batched forward
 per control step instead of one per env. Episode k on tunnel T is always seeded the same way,
@@ -7,17 +8,23 @@ so per-epoch evaluations during training are comparable.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import tunnels
+from bee_sitl.config import option
 from bee_sitl.env import BeeTunnelEnv
+from bee_sitl.jsonfile import write_json
+from bee_sitl.learning.checkpoint import load_policy
+from bee_sitl.scene import min_clearance
+from bee_sitl.task import Outcome, deterministic_action
 from tunnels import Tunnel
 
-OUTCOMES = ("success", "crash", "out_of_bounds", "timeout")
 CENTRING_MARGIN = 1.0  # m: an x is obstacle-free if no column or baffle lies within this
 
 
@@ -54,10 +61,6 @@ def centring(tunnel: Tunnel, traj: np.ndarray) -> float:
     if not mask.any():
         return float("nan")
     return float(np.mean(np.abs(traj[mask, 1] - tunnel.centre_y(traj[mask, 0]))))
-
-
-def min_clearance(tunnel: Tunnel, traj: np.ndarray) -> float:
-    return float(min(tunnels.nearest(tunnel, p, floor=False)[0] for p in traj))
 
 
 def run_episodes(
@@ -121,7 +124,7 @@ def summarise(episodes: Sequence[Episode]) -> dict[str, dict[str, float]]:
         cent = [e.centring for e in eps if np.isfinite(e.centring)]
         out[name] = {
             "episodes": n,
-            **{f"{o}_rate": sum(e.outcome == o for e in eps) / n for o in OUTCOMES},
+            **{f"{o}_rate": sum(e.outcome == o for e in eps) / n for o in Outcome},
             "mean_progress": float(np.mean([e.progress for e in eps])),
             "mean_time_to_goal": float(np.mean([e.time for e in ok])) if ok else float("nan"),
             "mean_centring": float(np.mean(cent)) if cent else float("nan"),
@@ -131,16 +134,86 @@ def summarise(episodes: Sequence[Episode]) -> dict[str, dict[str, float]]:
 
 
 def policy_actor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
-    """Deterministic batched actions of an SB3 model (the Gaussian's mean, clipped)."""
+    """Deterministic batched actions of an SB3 model (``task.deterministic_action``)."""
     import torch
 
     from bee_sitl.learning.policy import MeanAction
 
     torch.set_num_threads(1)  # many small batches: threads only fight the envs for the cores
     net = MeanAction(model.policy).eval()
+    return lambda obs: deterministic_action(net, obs)
 
-    def act(obs: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return np.clip(net(torch.as_tensor(obs)).numpy(), -1.0, 1.0)
 
-    return act
+def table(summary: dict[str, dict[str, float]]) -> str:
+    """A plain-text table, one row per tunnel and a final 'all' row."""
+    head = f"{'tunnel':<10}{'n':>4}  {'success':>8}{'crash':>7}{'oob':>6}{'timeout':>8}" \
+           f"{'t_goal s':>9}{'|y-c| m':>8}{'clear m':>8}{'prog m':>7}"
+    rows = [head, "-" * len(head)]
+    for name, s in summary.items():
+        def pct(k: str, s: dict = s) -> str:
+            return f"{100 * s[k]:.0f}%"
+
+        def num(k: str, s: dict = s) -> str:
+            return "-" if math.isnan(s[k]) else f"{s[k]:.2f}"
+
+        rows.append(f"{name:<10}{s['episodes']:>4}  {pct('success_rate'):>8}{pct('crash_rate'):>7}"
+                    f"{pct('out_of_bounds_rate'):>6}{pct('timeout_rate'):>8}"
+                    f"{num('mean_time_to_goal'):>9}{num('mean_centring'):>8}"
+                    f"{num('min_clearance'):>8}{num('mean_progress'):>7}")
+    return "\n".join(rows)
+
+
+@dataclass
+class EvalConfig:
+    """``bee-sitl eval``: deterministic test episodes of one checkpoint."""
+
+    policy: str = field(default="", metadata=option("checkpoint .zip from `bee-sitl train`",
+                                                    required=True))
+    tunnel: str | None = field(default=None, metadata=option(
+        "NAME, 1-6, all (default: the tunnels it trained on)"))
+    episodes: int = field(default=32, metadata=option("episodes per tunnel", minimum=1))
+    spawn: str = field(default="test", metadata=option("spawn regions",
+                                                       choices=("test", "train")))
+    seed: int = field(default=0, metadata=option("seeds the episodes"))
+    out: str | None = field(default=None, metadata=option(
+        "folder for eval.json, trajectories.npz and figures"))
+
+
+def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]:
+    """Run cfg.episodes per tunnel with a progress bar; write the results if cfg.out."""
+    from tqdm import tqdm
+
+    policy, episodes, spawn, seed = cfg.policy, cfg.episodes, cfg.spawn, cfg.seed
+    model, meta = load_policy(policy)
+    env_opts = meta["env"]
+    names = tunnels.parse_spec(cfg.tunnel) if cfg.tunnel else tuple(env_opts["tunnels"])
+    env_kwargs = {"camera": env_opts["camera"], "frame_stack": env_opts["frame_stack"],
+                  "task": env_opts["task"]}
+    with tqdm(total=episodes * len(names), desc="eval", unit="ep", leave=False) as bar:
+        eps = run_episodes(policy_actor(model), names, episodes, seed=seed,
+                           env_kwargs=env_kwargs, spawn=spawn, on_episode=lambda e: bar.update())
+    summary = summarise(eps)
+    result = {"policy": str(policy), "spawn": spawn, "seed": seed, "episodes_per_tunnel": episodes,
+              "summary": summary}
+    if cfg.out:
+        write_eval(Path(cfg.out), result, eps)
+    return result, eps
+
+
+def write_eval(out: Path, result: dict[str, Any], eps: list[Episode]) -> None:
+    """eval.json, trajectories.npz and one trajectory figure per tunnel, in ``out``."""
+    from bee_sitl.viz import plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "eval.json", result)
+    np.savez_compressed(
+        out / "trajectories.npz",
+        **{f"{e.tunnel}_{i:03d}": e.trajectory for i, e in enumerate(eps)},
+        outcomes=np.array([e.outcome for e in eps]), tunnels=np.array([e.tunnel for e in eps]))
+    for name in dict.fromkeys(e.tunnel for e in eps):
+        mine = [e for e in eps if e.tunnel == name]
+        s = result["summary"][name]
+        fig = plots.trajectories_figure(
+            tunnels.load(name), [(e.trajectory, e.outcome) for e in mine],
+            f"{name}: {len(mine)} test episodes, {100 * s['success_rate']:.0f}% success")
+        plots.save(fig, out / f"trajectories_{name}.png")

@@ -20,6 +20,11 @@ from pathlib import Path
 from queue import Empty
 from typing import Any
 
+import tunnels
+from bee_sitl.camera import CameraConfig
+from bee_sitl.config import option
+from bee_sitl.task import TRAINING_TUNNELS
+
 # The paper's PPO settings (PAPER.md); n_steps is the epoch length.
 PAPER_PPO: dict[str, Any] = {
     "batch_size": 64, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99, "gae_lambda": 0.95,
@@ -29,20 +34,31 @@ PAPER_PPO: dict[str, Any] = {
 
 @dataclass
 class TrainConfig:
-    out: str = "runs/paper"
-    agents: int = 4
-    epochs: int = 100
-    steps_per_epoch: int = 1024
-    seed: int = 0
-    tunnels: str = "1-6"
-    jobs: int | None = None
-    eval_episodes: int = 4  # per training tunnel and epoch
-    save_every_epoch: bool = False
-    env: dict[str, Any] = field(default_factory=dict)  # extra BeeTunnelEnv options (camera, …)
+    """``bee-sitl train``: the paper's recipe; every default here is the command's default."""
+
+    out: str = field(default="runs/paper", metadata=option("run folder (resumed if it exists)"))
+    agents: int = field(default=4, metadata=option("independently seeded agents", minimum=1))
+    epochs: int = field(default=100, metadata=option("epochs per agent", minimum=1))
+    steps_per_epoch: int = field(default=1024, metadata=option("PPO n_steps: one epoch",
+                                                               minimum=1))
+    seed: int = field(default=0, metadata=option("base seed; agent i gets 1000*seed + i"))
+    tunnels: str = field(default=TRAINING_TUNNELS,
+                         metadata=option("training tunnels: 1-6, basic,three, ..."))
+    jobs: int | None = field(default=None, metadata=option(
+        "agents trained at once (default: one per core)", parse=int, minimum=1))
+    eval_episodes: int = field(default=4, metadata=option(
+        "test episodes per tunnel after each epoch", minimum=1))
+    save_every_epoch: bool = field(default=False, metadata=option("keep epochNNN.zip too"))
+    camera: CameraConfig = field(default_factory=CameraConfig)  # CLI: --size, --log-magnitude
+    frame_stack: int = field(default=1, metadata=option("frames stacked", minimum=1))
     ppo: dict[str, Any] = field(default_factory=lambda: dict(PAPER_PPO))
 
     def agent_seed(self, agent: int) -> int:
         return self.seed * 1000 + agent
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """BeeTunnelEnv options beyond the tunnels and spawn: what fixes the observation."""
+        return {"camera": asdict(self.camera), "frame_stack": self.frame_stack}
 
     def identity(self) -> dict[str, Any]:
         """What must match for a run folder to be resumed rather than refused."""
@@ -63,7 +79,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.monitor import Monitor
 
-    from bee_sitl.env import BeeTunnelEnv, parse_tunnels
+    from bee_sitl.env import BeeTunnelEnv
     from bee_sitl.learning.checkpoint import load_model, read_meta, write_meta
     from bee_sitl.learning.evaluate import policy_actor, run_episodes, summarise
     from bee_sitl.learning.policy import policy_kwargs
@@ -71,8 +87,8 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
     torch.set_num_threads(1)
     folder = Path(cfg.out) / f"agent{agent}"
     folder.mkdir(parents=True, exist_ok=True)
-    names = parse_tunnels(cfg.tunnels)
-    env = Monitor(BeeTunnelEnv(tunnels=names, spawn="train", **cfg.env))
+    names = tunnels.parse_spec(cfg.tunnels)
+    env = Monitor(BeeTunnelEnv(tunnels=names, spawn="train", **cfg.env_kwargs()))
     env.reset(seed=cfg.agent_seed(agent))
     last = folder / "last.zip"
     epoch, spent = 0, 0.0  # epochs done and wall seconds spent on them, across resumes
@@ -95,7 +111,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
         model.learn(total_timesteps=cfg.steps_per_epoch, reset_num_timesteps=False)
         epoch += 1
         summary = summarise(run_episodes(policy_actor(model), names, cfg.eval_episodes,
-                                         seed=cfg.agent_seed(agent), env_kwargs=cfg.env))
+                                         seed=cfg.agent_seed(agent), env_kwargs=cfg.env_kwargs()))
         a = summary["all"]
         for key in ("success_rate", "crash_rate", "mean_progress"):
             model.logger.record(f"eval/{key}", a[key])

@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from bee_sitl.frames import FLOW_HEADER, FlowFrame, GapCounter
 
 
 @dataclass
 class Recording:
+    """What `read` got back from one file, in recorded order."""
+
     path: Path
     frames: list[FlowFrame] = field(default_factory=list)
     states: list[dict[str, Any]] = field(default_factory=list)
@@ -26,11 +26,6 @@ class Recording:
     lost: int = 0  # sequence gaps among the frames read
     cut: str | None = None  # why the file ended early, if it did
     summary: dict[str, Any] | None = None  # the recorder's own counts (closed files only)
-
-    @property
-    def obs(self) -> np.ndarray:
-        """(N, C, H, W) float32 of every frame."""
-        return np.stack([f.obs for f in self.frames]) if self.frames else np.zeros((0, 3, 0, 0))
 
     @property
     def tunnel(self) -> str | None:

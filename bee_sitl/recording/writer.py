@@ -14,9 +14,11 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bee_sitl.config import option
 from bee_sitl.frames import DEFAULT_ENDPOINT, FLOW_HEADER, GapCounter, zenoh_config
 
 FLOW_ENCODING = "bee-sitl-flow-v1"
@@ -119,13 +121,26 @@ class Recorder:
         return self.summary()
 
 
-def run(out: str, key: str = "bee/**", connect: list[str] | None = None,
-        quiet: bool = False, duration: float | None = None) -> int:
-    """Record until SIGINT/SIGTERM (or `duration` wall seconds); report what was lost."""
+@dataclass
+class RecordConfig:
+    """``bee-sitl record``: every default here is the command's default."""
+
+    out: str = field(default="", metadata=option("the .mcap file to write", required=True))
+    key: str = field(default="bee/**", metadata=option("Zenoh key expression"))
+    zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
+        "Zenoh endpoint to connect to (repeatable)", repeat=True))
+    duration: float | None = field(default=None, metadata=option(
+        "wall seconds, then stop (default: until Ctrl-C)", parse=float, positive=True))
+    quiet: bool = field(default=False, metadata=option("no progress line"))
+
+
+def run(cfg: RecordConfig) -> int:
+    """Record until SIGINT/SIGTERM (or cfg.duration wall seconds); report what was lost."""
     import zenoh
 
+    out, key, quiet, duration = cfg.out, cfg.key, cfg.quiet, cfg.duration
     rec = Recorder(out)
-    session = zenoh.open(zenoh_config(connect=connect or [DEFAULT_ENDPOINT]))
+    session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect)))
     sub = session.declare_subscriber(
         key, lambda s: rec.write(str(s.key_expr), s.payload.to_bytes(),
                                  s.attachment.to_bytes() if s.attachment else None))

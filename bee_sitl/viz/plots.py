@@ -6,6 +6,7 @@ matplotlib is imported with the Agg backend so figures render on machines withou
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -15,6 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Ellipse, Polygon, Wedge
 
+from bee_sitl.task import Outcome
 from tunnels import Tunnel
 
 WALL = "#444444"
@@ -99,22 +101,23 @@ def top_view_rgb(tunnel: Tunnel, trajectory: np.ndarray, fov_deg: float, yaw: fl
     return rgb
 
 
-OUTCOME_COLOURS = {"success": "tab:green", "crash": "tab:red", "out_of_bounds": "tab:purple",
-                   "timeout": "tab:orange"}
+OUTCOME_COLOURS = {Outcome.SUCCESS: "tab:green", Outcome.CRASH: "tab:red",
+                   Outcome.OUT_OF_BOUNDS: "tab:purple", Outcome.TIMEOUT: "tab:orange"}
 
 
-def trajectories_figure(tunnel: Tunnel, episodes: list, title: str) -> plt.Figure:
-    """Trajectories over the tunnel's top view, coloured by outcome (paper Fig. 4a/b)."""
+def trajectories_figure(tunnel: Tunnel, flights: Sequence[tuple[np.ndarray, str]],
+                        title: str) -> plt.Figure:
+    """Trajectories (T, 3) over the tunnel's top view, coloured by outcome (paper Fig. 4a/b)."""
     fig, ax = plt.subplots(figsize=(11, 3.6))
     draw_tunnel(ax, tunnel)
     seen = set()
-    for e in episodes:
-        c = OUTCOME_COLOURS.get(e.outcome, "k")
-        ax.plot(e.trajectory[:, 0], e.trajectory[:, 1], color=c, lw=1, alpha=0.8,
-                label=e.outcome if e.outcome not in seen else None)
-        ax.plot(e.trajectory[-1, 0], e.trajectory[-1, 1], "o" if e.outcome == "success"
+    for trajectory, outcome in flights:
+        c = OUTCOME_COLOURS.get(outcome, "k")
+        ax.plot(trajectory[:, 0], trajectory[:, 1], color=c, lw=1, alpha=0.8,
+                label=str(outcome) if outcome not in seen else None)
+        ax.plot(trajectory[-1, 0], trajectory[-1, 1], "o" if outcome == Outcome.SUCCESS
                 else "x", color=c, ms=4)
-        seen.add(e.outcome)
+        seen.add(outcome)
     ax.legend(loc="upper right", fontsize=8, ncols=len(seen))
     ax.set_title(title)
     return fig

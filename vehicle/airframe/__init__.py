@@ -3,8 +3,8 @@
 ``Quadrotor`` is the vehicle (physics + controller) in SI units and the local NED frame;
 ``load_params`` reads the ArduPilot-format parameter file. The JSBSim model lives beside this
 file in JSBSim's own layout (``aircraft/quad450``, ``systems/``), so
-``jsbsim.FGFDMExec(root_dir=vehicle.airframe.ROOT_DIR)`` loads it without any of this code.
-Never imports ``vehicle.autopilot``: the airframe flies without MAVLink.
+``jsbsim.FGFDMExec(root_dir=str(vehicle.airframe.ROOT_DIR))`` loads it without any of this
+code. Never imports ``vehicle.autopilot``: the airframe flies without MAVLink.
 """
 
 from vehicle.airframe.controller import FlightController, Phase

@@ -3,11 +3,10 @@
 The control loops themselves (velocity -> acceleration -> attitude -> body rate -> mixer,
 and height -> climb rate -> acceleration -> throttle) run inside JSBSim's flight-control
 system (``systems/quad450-autopilot.xml``), in C++: attitude, rate and mixer every physics
-step, velocity and altitude every third. There the velocity/altitude loops cost 0.5 us per
-physics step; the same loops in Python cost 3.6 us per call, and the inner loops could not
-run per physics step at all without costing more than the physics (docs/airframe.md has the
-measurements). What stays here is what changes at most once per control period and needs
-Python anyway:
+step, velocity and altitude every third. In C++ they cost a fraction of the same loops in
+Python, and the inner loops could not run in Python every physics step without costing more
+than the physics itself (docs/airframe.md has the measurements). What stays here is what
+changes at most once per control period and needs Python anyway:
 
 * the one entry point, :meth:`FlightController.set_velocity_target`, which turns a velocity
   in the heading or NED frame and a height into FCS commands;
@@ -23,7 +22,7 @@ import math
 
 import numpy as np
 
-from vehicle.airframe.fdm import FDM, FT
+from vehicle.airframe.fdm import FDM, FT, wrap_pi
 from vehicle.airframe.params import SPECS, to_si, validate
 
 # ArduCopter crash check: attitude error above 30 deg for 2 s while flying -> disarm.
@@ -35,18 +34,16 @@ _LAND_THROTTLE_FRACTION = 0.5
 _LAND_MAX_CLIMB = 0.2  # m/s
 
 
-class Phase(enum.Enum):
-    """What the autopilot believes it is doing (ArduCopter's land_complete and modes)."""
+class Phase(enum.StrEnum):
+    """What the autopilot believes it is doing (ArduCopter's land_complete and modes).
+
+    A string enum, so a phase reads as its value in JSON, logs and comparisons with text.
+    """
 
     LANDED = "landed"  # on the floor or disarmed; motors off or at ground idle
     TAKEOFF = "takeoff"  # climbing to the takeoff height
     FLYING = "flying"  # following velocity and height targets
     LANDING = "landing"  # descending at LAND_SPEED until touchdown is detected
-
-
-def wrap_pi(angle: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class FlightController:
@@ -171,7 +168,7 @@ class FlightController:
         yaw target is held. Returns False (and changes nothing) unless the vehicle is flying
         or taking off, as ArduCopter ignores GUIDED targets when landed or landing.
         """
-        # Called every env step: plain floats and math, no array round trip (~2 us).
+        # Called every env step: plain floats and math, no array round trip (docs/airframe.md).
         try:
             if len(velocity) not in (2, 3):
                 raise ValueError

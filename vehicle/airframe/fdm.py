@@ -9,9 +9,9 @@ surface, so that the local NED frame is inertial and the floor is flat to 0.07 m
 The local frame is anchored at latitude 0, longitude 0, sea level, and mapped by
 x = R * latitude, y = R * longitude * cos(latitude), z = -height above the floor.
 
-Speed matters here (a Gymnasium env runs this ~600 times per episode), so property nodes are
+Speed matters here (a Gymnasium env steps it every 50 ms of flight), so property nodes are
 looked up once and JSBSim models that the quadrotor does not use (atmosphere, winds,
-propulsion, buoyancy, I/O) are switched off; see docs/airframe.md for the measurements.
+propulsion, buoyancy, I/O) are switched off; docs/airframe.md has the measurements.
 """
 
 from __future__ import annotations
@@ -38,6 +38,11 @@ _UNUSED_MODELS = ("FGInput", "FGOutput", "FGAtmosphere", "FGWinds", "FGPropulsio
                   "FGBuoyantForces")
 
 _log = logging.getLogger(__name__)
+
+
+def wrap_pi(angle: float) -> float:
+    """Angle wrapped to [-pi, pi): JSBSim's yaw runs over [0, 2 pi), ArduPilot's over +-pi."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class _JSBSimLog(jsbsim.FGLogger):
@@ -169,7 +174,8 @@ class FDM:
 
     # --- properties -----------------------------------------------------------------------
     def node(self, name: str) -> jsbsim.FGPropertyNode:
-        """The property node ``name``; reading/writing a cached node is ~5x faster."""
+        """The property node ``name``, to keep: a cached node skips the name lookup that
+        ``fdm[name]`` does on every access (docs/airframe.md has the cost)."""
         node = self._pm.get_node(name)
         if node is None:
             raise KeyError(f"JSBSim property {name!r} does not exist in the model")
@@ -242,8 +248,9 @@ class FDM:
     def update_contact_model(self) -> None:
         """Run JSBSim's ground reactions only when a contact could touch the floor soon.
 
-        Checking 8 contact points costs ~1.2 us per step even in the air, more than the
-        whole flight controller. Far from the floor the reactions are exactly zero, so the
+        Checking the 8 contact points every step costs time even in the air (more than the
+        whole flight controller, docs/airframe.md). Far from the floor the reactions are exactly
+        zero, so the
         model is switched off while the CG is higher than the contact reach plus the drop
         possible before the next check (``contact_horizon`` s at the current descent rate
         plus free fall, plus 0.1 m). Called at reset and once per control period.
@@ -254,31 +261,14 @@ class FDM:
         self._set_ground_model(self.height() - self._reach < margin)
 
     # --- state in SI ----------------------------------------------------------------------
-    def position(self) -> np.ndarray:
-        """CG position, NED, m."""
-        lat, lon, h = (g() for g in self._pos)
-        return np.array([lat * self.radius, lon * self.radius * math.cos(lat), -h * FT])
-
     def height(self) -> float:
         """CG height above the floor, m."""
         return self._pos[2]() * FT
 
-    def velocity(self) -> np.ndarray:
-        """Velocity relative to the ground, NED, m/s."""
-        return np.array([g() for g in self._vel]) * FT
-
     def euler(self) -> np.ndarray:
         """Roll, pitch, yaw (ZYX Euler angles of the body in NED), rad; yaw in [-pi, pi)."""
         roll, pitch, yaw = (g() for g in self._att)
-        return np.array([roll, pitch, (yaw + math.pi) % (2.0 * math.pi) - math.pi])
-
-    def body_rates(self) -> np.ndarray:
-        """Body angular rates p, q, r (FRD), rad/s."""
-        return np.array([g() for g in self._rates])
-
-    def specific_force(self) -> np.ndarray:
-        """Non-gravitational force per unit mass in the body frame (what an IMU measures), m/s^2."""
-        return np.array([g() for g in self._force]) * (FT / self._mass())
+        return np.array([roll, pitch, wrap_pi(yaw)])
 
     def snapshot(self) -> list[float]:
         """Kinematic state in SI, flat and fast (one call per control period in training).
@@ -292,35 +282,10 @@ class FDM:
         k = FT / mass
         rad = self.radius
         return [lat * rad, lon * rad * math.cos(lat), -h * FT, vn * FT, ve * FT, vd * FT,
-                roll, pitch, (yaw + math.pi) % (2.0 * math.pi) - math.pi, p, q, r,
+                roll, pitch, wrap_pi(yaw), p, q, r,
                 fx * k, fy * k, fz * k, g * FT]
 
     def on_ground(self) -> bool:
         """True while the floor pushes on any contact point."""
         return self._ground_on and self._gear_fz() < -1e-9
 
-
-def rotation_world_from_body(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Direction-cosine matrix taking body-frame (FRD) vectors to NED."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array([
-        [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
-        [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
-        [-sp, sr * cp, cr * cp],
-    ])
-
-
-def quaternion_world_from_body(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of the same rotation, w >= 0."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    q = np.array([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
-    return -q if q[0] < 0 else q

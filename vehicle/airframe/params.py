@@ -1,6 +1,6 @@
 """Flight-controller parameters: read ArduPilot ``.parm`` files and convert them to SI.
 
-The parameter *values* are data (``vehicle/params/quad450.parm``). This module holds what
+The parameter *values* are data (``vehicle/airframe/params/quad450.parm``). This module holds what
 code needs to use them: for every known name its ArduPilot unit, the factor that turns it
 into SI, and the JSBSim property of the flight-control system that receives the SI value
 (``None`` for parameters the Python supervisor uses itself). Keeping ArduPilot's names and
@@ -67,7 +67,7 @@ SPECS: dict[str, ParamSpec] = {
     "FS_CRASH_CHECK": ParamSpec("bool", 1.0, None),
     "BEE_LAND_DET_S": ParamSpec("s", 1.0, None),
     "BEE_TKOFF_TOL": ParamSpec("m", 1.0, None),
-    # Read by the MAVLink autopilot (vehicle/autopilot.py), not by the controller.
+    # Read by the MAVLink autopilot (vehicle/autopilot/), not by the controller.
     "GUID_TIMEOUT": ParamSpec("s", 1.0, None),
 }
 

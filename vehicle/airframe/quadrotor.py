@@ -42,7 +42,7 @@ class State:
     rotor_speeds: np.ndarray
     on_ground: bool
     armed: bool
-    phase: str
+    phase: Phase
 
 
 class Quadrotor:
@@ -52,8 +52,8 @@ class Quadrotor:
                  model: str = MODEL, root: Path = ROOT_DIR) -> None:
         """Build the vehicle. ``params``: a dict of overrides, a ``.parm`` file, or None.
 
-        Missing parameters take the values of ``vehicle/params/quad450.parm``. The vehicle
-        starts on the floor at the origin, disarmed; call :meth:`reset` to place it.
+        Missing parameters take the values of ``vehicle/airframe/params/quad450.parm``. The
+        vehicle starts on the floor at the origin, disarmed; call :meth:`reset` to place it.
         """
         if params is None or isinstance(params, (str, Path)):
             merged = load_params(params)
@@ -94,7 +94,8 @@ class Quadrotor:
 
     @property
     def radius(self) -> float:
-        """Horizontal radius of the rotor disks around the CG, m (0.339 m): for collision tests."""
+        """Horizontal radius of the rotor disks around the CG, m, from the aircraft file: what
+        collision tests measure clearance against (docs/airframe.md gives the value)."""
         return self._fdm.rotor_envelope
 
     @property
@@ -153,7 +154,7 @@ class Quadrotor:
                             frame: str = "heading", yaw: float | None = None) -> bool:
         """The one entry point: horizontal velocity (heading or NED frame) and height (m, up).
 
-        See :meth:`vehicle.controller.FlightController.set_velocity_target`.
+        See :meth:`vehicle.airframe.controller.FlightController.set_velocity_target`.
         """
         return self._ctl.set_velocity_target(velocity, height, frame, yaw)
 
@@ -191,9 +192,9 @@ class Quadrotor:
         return self._ctl.armed
 
     @property
-    def phase(self) -> str:
-        """'landed', 'takeoff', 'flying' or 'landing'."""
-        return self._ctl.phase.value
+    def phase(self) -> Phase:
+        """Flight phase: landed, takeoff, flying or landing (a string enum)."""
+        return self._ctl.phase
 
     @property
     def yaw_target(self) -> float:
@@ -220,7 +221,8 @@ class Quadrotor:
 
     def _build_state(self) -> State:
         # Everything is computed on Python floats and packed into one read-only buffer that
-        # the fields view: ~8 us, against ~30 us for building each array separately.
+        # the fields view: building each array separately costs several times more (the
+        # env reads this every step; docs/airframe.md has the cost).
         x, y, z, vn, ve, vd, roll, pitch, yaw, p, q, r, fx, fy, fz, g = self._fdm.snapshot()
         cr, sr = math.cos(roll), math.sin(roll)
         cp, sp = math.cos(pitch), math.sin(pitch)
@@ -250,7 +252,7 @@ class Quadrotor:
             euler=buf[9:12], quaternion=buf[12:16], body_rates=buf[16:19],
             R_world_from_body=buf[19:28].reshape(3, 3), motor_commands=buf[28:32],
             rotor_speeds=buf[32:36], on_ground=self._fdm.on_ground(), armed=self._ctl.armed,
-            phase=self._ctl.phase.value,
+            phase=self._ctl.phase,
         )
 
     def get_property(self, name: str) -> float:

@@ -1,11 +1,14 @@
 """The simulated ArduCopter: a MAVLink 2 endpoint flying a ``vehicle.airframe.Quadrotor``.
 
-Split as ArduPilot splits it: ``link`` (transport and signing), ``telemetry`` (what is sent
-and when), ``modes`` (flight modes and their rules), ``setpoint`` (SET_POSITION_TARGET_*
-parsing), ``commands`` (COMMAND_LONG/INT), ``params`` (the PARAM_* protocol), ``lockstep``
-(waiting for the setpoint that answers a frame) and ``core`` (the autopilot that ties them).
+Split as ArduPilot splits it: ``endpoints`` and ``link`` (sockets; codecs and signing),
+``telemetry`` (what is sent and when), ``modes`` (flight modes, their rules, GUIDED's
+target), ``setpoint`` (SET_POSITION_TARGET_LOCAL_NED parsing, pure), ``commands``
+(COMMAND_LONG/INT), ``params`` (the PARAM_* protocol), ``core`` (the autopilot that ties them)
+and ``lockstep`` (waiting for the setpoint that answers a frame).
 """
 
-from vehicle.autopilot.core import DEFAULT_HOME, DEFAULT_URL, Autopilot, Mode, run
+from vehicle.autopilot.core import DEFAULT_HOME, Autopilot, run
+from vehicle.autopilot.link import DEFAULT_CLIENT_URL, DEFAULT_URL
+from vehicle.autopilot.modes import Mode
 
-__all__ = ["DEFAULT_HOME", "DEFAULT_URL", "Autopilot", "Mode", "run"]
+__all__ = ["DEFAULT_CLIENT_URL", "DEFAULT_HOME", "DEFAULT_URL", "Autopilot", "Mode", "run"]

@@ -14,11 +14,14 @@ from the stream is true in the simulation's frame.
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from vehicle.airframe.quadrotor import State
+from vehicle.autopilot.endpoints import Peer
 
 M = mavlink
 
@@ -244,3 +247,53 @@ class Schedule:
         """Current interval for MESSAGE_INTERVAL: microseconds, -1 when not streamed."""
         seconds = self.interval.get(msg_id, 0.0)
         return round(seconds * 1e6) if seconds > 0.0 else -1
+
+
+# --- per peer: its schedule and its wall-clock heartbeat ----------------------------------
+def greet(peer: Peer, now: float) -> None:
+    """A new peer: the default schedule from ``now``, and a HEARTBEAT at the first chance."""
+    peer.data["schedule"] = Schedule(now)
+    peer.data["heartbeat_wall"] = -math.inf  # first keepalive or step greets it at once
+
+
+def schedule_of(peer: Peer) -> Schedule:
+    """The peer's message intervals (MAV_CMD_SET/GET_MESSAGE_INTERVAL act on these)."""
+    return peer.data["schedule"]
+
+
+def _put(peer: Peer, msg_id: int, msg: mavlink.MAVLink_message | None,
+         now_wall: float | None = None) -> None:
+    if msg is not None:
+        peer.send(msg)
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            peer.data["heartbeat_wall"] = time.monotonic() if now_wall is None else now_wall
+
+
+def send(peer: Peer, msg_id: int, report: Report) -> None:
+    """Send one message now (MAV_CMD_REQUEST_MESSAGE), whatever its schedule."""
+    _put(peer, msg_id, BUILDERS[msg_id](report))
+
+
+def send_due(peers: list[Peer], now: float, report: Callable[[], Report]) -> None:
+    """Send each peer what its schedule has due at ``now``; ``report`` is asked at most once
+    and each message built once for all peers."""
+    made: Report | None = None
+    built: dict[int, mavlink.MAVLink_message | None] = {}
+    now_wall = time.monotonic()
+    for peer in peers:
+        for msg_id in schedule_of(peer).pop_due(now):
+            if msg_id not in built:
+                made = made or report()
+                built[msg_id] = BUILDERS[msg_id](made)
+            _put(peer, msg_id, built[msg_id], now_wall)
+
+
+def send_wall_heartbeats(peers: list[Peer], report: Callable[[], Report]) -> None:
+    """A HEARTBEAT to each peer that has had none for WALL_HEARTBEAT_S of wall time, so a
+    client finds a live vehicle while simulated time stands still."""
+    now_wall = time.monotonic()
+    msg = None
+    for peer in peers:
+        if now_wall - peer.data["heartbeat_wall"] >= WALL_HEARTBEAT_S:
+            msg = msg or heartbeat(report())
+            _put(peer, M.MAVLINK_MSG_ID_HEARTBEAT, msg, now_wall)

@@ -1,0 +1,108 @@
+"""Config dataclasses as command lines (CleanRL's ``Args`` idea): field metadata, options, values.
+
+Each job's options are one dataclass in the job's own module (``TrainConfig``, ``SimConfig``,
+...), whose defaults are the only defaults. ``add_options`` adds one argparse option per field
+that has ``option`` metadata, with the field's default; ``build`` makes the dataclass back from
+the parsed arguments, checking the declared bounds with one-line errors. So the command line
+and the Python API cannot disagree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def option(help: str, *, flag: str | None = None, parse: Callable[[str], Any] | None = None,
+           choices: Sequence[str] | None = None, minimum: float | None = None,
+           positive: bool = False, required: bool = False, metavar: str | None = None,
+           repeat: bool = False) -> dict[str, Any]:
+    """Field metadata for ``dataclasses.field(metadata=...)``.
+
+    ``help`` is the option's help (the default is appended from the field); ``flag`` replaces
+    ``--field-name``; ``parse`` turns the typed text into the value; ``choices`` limits it;
+    ``minimum``/``positive`` are checked with a one-line error; ``required`` makes it
+    mandatory; ``repeat`` collects an option given several times into a tuple.
+    """
+    return {"cli": {"help": help, "flag": flag, "parse": parse, "choices": choices,
+                    "minimum": minimum, "positive": positive, "required": required,
+                    "metavar": metavar, "repeat": repeat}}
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, tuple | list):
+        return ", ".join(str(v) for v in value) or "none"
+    return str(value)
+
+
+def add_options(parser: argparse.ArgumentParser | Any, cls: type,
+                skip: tuple[str, ...] = (), only: tuple[str, ...] | None = None) -> None:
+    """One option per annotated field of ``cls`` (a dataclass), defaults from the fields.
+
+    ``parser`` may be an argument group (a mutually exclusive one, say); ``skip`` and ``only``
+    pick fields by name.
+    """
+    for f in dataclasses.fields(cls):
+        meta = f.metadata.get("cli")
+        if meta is None or f.name in skip or (only is not None and f.name not in only):
+            continue
+        default = _default(f)
+        flag = meta["flag"] or "--" + f.name.replace("_", "-")
+        help_text = meta["help"]
+        positional = not flag.startswith("-")  # then flag must be the field's name
+        kw: dict[str, Any] = {} if positional else {"dest": f.name}
+        if isinstance(default, bool):
+            kw["action"] = "store_false" if default else "store_true"
+            if default:
+                flag = meta["flag"] or "--no-" + f.name.replace("_", "-")
+        else:
+            parse = meta["parse"] or (type(default) if isinstance(default, int | float) and
+                                      not isinstance(default, bool) else str)
+            kw["type"] = parse
+            if meta["choices"]:
+                kw["choices"] = meta["choices"]
+            if meta["metavar"]:
+                kw["metavar"] = meta["metavar"]
+            if meta["repeat"]:
+                kw["action"] = "append"
+            if meta["required"] and not positional:
+                kw["required"] = True
+            elif default not in (None, "", ()) and not (isinstance(default, float)
+                                                       and math.isinf(default)):
+                help_text += f" (default: {_show(default)})"
+        if not positional:
+            kw["default"] = None if not isinstance(default, bool) else default
+        parser.add_argument(flag, help=help_text, **kw)
+
+
+def build(cls: type[T], args: argparse.Namespace, **extra: Any) -> T:
+    """The dataclass from parsed arguments (absent options keep the field default)."""
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        meta = f.metadata.get("cli")
+        if meta is None or getattr(args, f.name, None) is None:
+            continue
+        value = getattr(args, f.name)
+        if meta["repeat"]:
+            value = tuple(value)
+        name = meta["flag"] or "--" + f.name.replace("_", "-")
+        if meta["minimum"] is not None and value < meta["minimum"]:
+            raise ValueError(f"{name} {value}: must be >= {meta['minimum']:g}")
+        if meta["positive"] and not value > 0:
+            raise ValueError(f"{name} {value}: must be positive")
+        values[f.name] = value
+    values.update(extra)
+    return cls(**values)

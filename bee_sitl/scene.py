@@ -1,0 +1,55 @@
+"""The scene: a tunnel, the airframe flying in it, its front camera, and the collision rule.
+
+Built once, here, for both front doors: the Gymnasium env steps it in-process, the sim process
+steps it under the autopilot. Both therefore see the same frames and judge collisions by the
+same rule, so a crash in training is a crash over MAVLink.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import tunnels
+from bee_sitl.camera import CameraConfig, FlowCamera, Frame
+from bee_sitl.task import PAPER_TASK, Task
+from tunnels import Tunnel
+from vehicle import Quadrotor
+
+
+class Scene:
+    """Tunnel + quadrotor + camera. ``tunnel`` may be swapped between episodes."""
+
+    def __init__(self, tunnel: Tunnel, camera: CameraConfig | None = None,
+                 task: Task = PAPER_TASK, vehicle_params: dict | None = None) -> None:
+        self.tunnel = tunnel
+        self.quad = Quadrotor(vehicle_params)
+        task.check_period(self.quad.control_period)
+        self.camera = FlowCamera(camera or CameraConfig())
+
+    def render(self, obs_out: np.ndarray | None = None) -> Frame:
+        """The camera's frame from the vehicle's pose and true velocity now."""
+        s = self.quad.state
+        return self.camera.render(self.tunnel, s.position, s.R_world_from_body, s.velocity,
+                                  s.body_rates, obs_out=obs_out)
+
+    def clearance(self) -> tuple[float, int]:
+        """Distance from the vehicle's CG to the nearest wall, column or baffle, and its code.
+
+        The floor does not count: the vehicle takes off from it and lands on it, and the
+        airframe's ground contact and crash check deal with hitting it.
+        """
+        return tunnels.nearest(self.tunnel, self.quad.state.position, floor=False)
+
+    def contact(self) -> tuple[float, str | None]:
+        """The clearance now, and what the rotor disks touch (``tunnels.hit_name``) or None."""
+        d, code = self.clearance()
+        return d, (tunnels.hit_name(self.tunnel, code) if d < self.quad.radius else None)
+
+    def collision(self) -> str | None:
+        """What the rotor disks touch, or None while clear."""
+        return self.contact()[1]
+
+
+def min_clearance(tunnel: Tunnel, trajectory: np.ndarray) -> float:
+    """Closest approach of a trajectory (T, 3) to a wall, column or baffle (the same rule)."""
+    return float(min(tunnels.nearest(tunnel, p, floor=False)[0] for p in trajectory))
