@@ -19,10 +19,9 @@ import json
 import shutil
 from pathlib import Path
 
-from tqdm import tqdm
-
 from bee_sitl.learning.checkpoint import SHIPPED, load_policy, read_meta, write_meta
 from bee_sitl.learning.evaluate import policy_actor, run_episodes, summarise
+from bee_sitl.progress import bar
 
 PACKAGE_AGENTS = Path(__file__).resolve().parents[1] / "bee_sitl" / SHIPPED
 VALIDATION_SEED = 10_000  # never used by the per-epoch or the test evaluation
@@ -58,10 +57,13 @@ def main() -> None:
     for folder in agents:
         agent = int(folder.name[len("agent"):])
         scores = {}
-        for epoch in tqdm(candidates(folder, args.threshold, args.max), desc=folder.name):
-            s = validate(folder / f"epoch{epoch:03d}.zip", args.episodes,
-                         VALIDATION_SEED + agent)
-            scores[epoch] = (s["all"]["success_rate"], epoch)
+        epochs = candidates(folder, args.threshold, args.max)
+        with bar(len(epochs), folder.name, "ckpt") as b:
+            for epoch in epochs:
+                s = validate(folder / f"epoch{epoch:03d}.zip", args.episodes,
+                             VALIDATION_SEED + agent)
+                scores[epoch] = (s["all"]["success_rate"], epoch)
+                b.update()
         best = max(scores, key=lambda e: scores[e])
         src = folder / f"epoch{best:03d}.zip"
         dst = out / f"agent{agent}.zip"

@@ -22,6 +22,7 @@ ROOMS: dict[str, int] = {
     "vehicle.airframe": 0,
     "vehicle.autopilot": 1,
     "bee_sitl.config": 2, "bee_sitl.jsonfile": 2, "bee_sitl.task": 2, "bee_sitl.frames": 2,
+    "bee_sitl.progress": 2,
     "bee_sitl.camera": 3, "bee_sitl.viz": 3,
     "bee_sitl.scene": 4,
     "bee_sitl.env": 5,

@@ -107,10 +107,10 @@ def _progress(progress: bool | AgentProgress, n_agents: int,
         return [], progress
     if not progress:
         return [], None
-    from tqdm import tqdm
+    from bee_sitl.progress import bar
 
-    bars = [tqdm(total=n_frames, desc=f"SHAP agent {a}", unit="frame", position=a,
-                 leave=True, dynamic_ncols=True) for a in range(n_agents)]
+    bars = [bar(n_frames, f"SHAP agent {a}", "frame", position=a, leave=True)
+            for a in range(n_agents)]
 
     def report(a: int, done: int, total: int) -> None:
         bars[a].n = done

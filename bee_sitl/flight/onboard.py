@@ -21,6 +21,7 @@ from typing import Any
 
 from bee_sitl.config import option
 from bee_sitl.frames import DEFAULT_ENDPOINT, FlowFrame, GapCounter, encode_json, key, zenoh_config
+from bee_sitl.progress import interactive
 from bee_sitl.task import (
     OBS_CHANNELS,
     FrameStack,
@@ -225,6 +226,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     # once instead of after Python's default 5 ms (docs/design-notes.md, "Zenoh callbacks").
     sys.setswitchinterval(2e-4)
     torch.set_num_threads(1)
+    progress = progress and interactive()  # a log gets the outcome line, not redraws
     world = tunnels.load(cfg.tunnel)
     model, meta = load_policy(cfg.policy or default_policy())
     net = MeanAction(model.policy).eval()

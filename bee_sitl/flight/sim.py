@@ -30,6 +30,7 @@ import tunnels
 from bee_sitl.camera import CameraConfig
 from bee_sitl.config import option
 from bee_sitl.frames import DEFAULT_ENDPOINT, FlowFrame, encode_json, key, zenoh_config
+from bee_sitl.progress import interactive
 from bee_sitl.scene import Scene
 from vehicle.autopilot import DEFAULT_URL, Autopilot
 from vehicle.autopilot.lockstep import Lockstep
@@ -181,7 +182,7 @@ class Sim:
 def run(opt: SimConfig) -> int:
     """The sim process: run until stopped or opt.duration; the timing stats on exit."""
     sim = Sim(opt)
-    progress = not opt.quiet and sys.stderr.isatty()  # a log gets no carriage-return lines
+    progress = not opt.quiet and interactive()  # a log gets no carriage-return lines
 
     def stop(*_: Any) -> None:
         sim.stopping = True

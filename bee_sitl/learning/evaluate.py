@@ -181,7 +181,7 @@ class EvalConfig:
 
 def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]:
     """Run cfg.episodes per tunnel with a progress bar; write the results if cfg.out."""
-    from tqdm import tqdm
+    from bee_sitl.progress import bar
 
     policy, episodes, spawn, seed = cfg.policy, cfg.episodes, cfg.spawn, cfg.seed
     model, meta = load_policy(policy)
@@ -189,9 +189,9 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     names = tunnels.parse_spec(cfg.tunnel) if cfg.tunnel else tuple(env_opts["tunnels"])
     env_kwargs = {"camera": env_opts["camera"], "frame_stack": env_opts["frame_stack"],
                   "task": env_opts["task"]}
-    with tqdm(total=episodes * len(names), desc="eval", unit="ep", leave=False) as bar:
+    with bar(episodes * len(names), "eval", "ep", leave=False) as b:
         eps = run_episodes(policy_actor(model), names, episodes, seed=seed,
-                           env_kwargs=env_kwargs, spawn=spawn, on_episode=lambda e: bar.update())
+                           env_kwargs=env_kwargs, spawn=spawn, on_episode=lambda e: b.update())
     summary = summarise(eps)
     result = {"policy": str(policy), "spawn": spawn, "seed": seed, "episodes_per_tunnel": episodes,
               "summary": summary}

@@ -161,7 +161,7 @@ def _worker(cfg: TrainConfig, agent: int, queue: Any) -> None:
 
 def train(cfg: TrainConfig) -> list[Path]:
     """Train cfg.agents agents, cfg.jobs at a time, with one progress bar per agent."""
-    from tqdm import tqdm
+    from bee_sitl.progress import bar
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -175,12 +175,11 @@ def train(cfg: TrainConfig) -> list[Path]:
     jobs = cfg.jobs or min(cfg.agents, os.cpu_count() or 1)
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    bars = {a: tqdm(total=cfg.epochs, desc=f"agent {a}", position=a, unit="epoch",
-                    dynamic_ncols=True) for a in range(cfg.agents)}
-    for a, bar in bars.items():
+    bars = {a: bar(cfg.epochs, f"agent {a}", "epoch", position=a) for a in range(cfg.agents)}
+    for a, b in bars.items():
         last = out / f"agent{a}" / "last.json"
         if last.is_file():
-            bar.update(min(json.loads(last.read_text())["epoch"], cfg.epochs))
+            b.update(min(json.loads(last.read_text())["epoch"], cfg.epochs))
     todo = list(range(cfg.agents))
     started: set[int] = set()
     procs: dict[int, Any] = {}
@@ -205,19 +204,19 @@ def train(cfg: TrainConfig) -> list[Path]:
                 procs.pop(agent).join()
                 errors.append(f"agent {agent}: {value}")
             else:
-                bar = bars[agent]
+                b = bars[agent]
                 if agent not in started:  # time the bar from the agent's own start
                     started.add(agent)
-                    bar.reset(total=cfg.epochs)
-                    bar.initial = bar.n = what - 1  # resumed epochs do not count in the rate
-                bar.update(1)
-                bar.set_postfix(success=f"{value:.0%}")
+                    b.reset(total=cfg.epochs)
+                    b.initial = b.n = what - 1  # resumed epochs do not count in the rate
+                b.set_postfix(success=f"{value:.0%}", refresh=False)
+                b.update(1)
     finally:
         for p in procs.values():
             p.terminate()
             p.join()
-        for bar in bars.values():
-            bar.close()
+        for b in bars.values():
+            b.close()
     if errors:
         raise RuntimeError("; ".join(errors))
     return [out / f"agent{a}" / "final.zip" for a in range(cfg.agents)]

@@ -20,6 +20,7 @@ from typing import Any
 
 from bee_sitl.config import option
 from bee_sitl.frames import DEFAULT_ENDPOINT, FLOW_HEADER, GapCounter, zenoh_config
+from bee_sitl.progress import interactive
 
 FLOW_ENCODING = "bee-sitl-flow-v1"
 CHUNK_SIZE = 256 * 1024
@@ -138,7 +139,8 @@ def run(cfg: RecordConfig) -> int:
     """Record until SIGINT/SIGTERM (or cfg.duration wall seconds); report what was lost."""
     import zenoh
 
-    out, key, quiet, duration = cfg.out, cfg.key, cfg.quiet, cfg.duration
+    out, key, duration = cfg.out, cfg.key, cfg.duration
+    quiet = cfg.quiet or not interactive()  # a log gets the summary line, not redraws
     rec = Recorder(out)
     session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect)))
     sub = session.declare_subscriber(
