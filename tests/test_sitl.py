@@ -182,7 +182,8 @@ def test_killing_the_sim_makes_fly_exit_with_a_clear_message(tmp_path: Path,
 
 
 def _flying(stack: Stack) -> bool:
-    """fly prints a progress line every 20 frames on stderr; read what is there so far."""
+    """fly says on stderr when it starts flying (one line, as its stderr is not a terminal);
+    read what is there so far."""
     fd = stack.fly_proc.stderr.fileno()
     os.set_blocking(fd, False)
     try:
@@ -192,7 +193,7 @@ def _flying(stack: Stack) -> bool:
     finally:
         os.set_blocking(fd, True)
     stack.seen = getattr(stack, "seen", "") + chunk
-    return "frames=" in stack.seen
+    return "fly: flying from" in stack.seen
 
 
 def test_sitl_script_flies_reports_and_leaves_no_process(tmp_path: Path) -> None:

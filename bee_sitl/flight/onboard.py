@@ -226,7 +226,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     # once instead of after Python's default 5 ms (docs/design-notes.md, "Zenoh callbacks").
     sys.setswitchinterval(2e-4)
     torch.set_num_threads(1)
-    progress = progress and interactive()  # a log gets the outcome line, not redraws
+    redraw = progress and interactive()  # a log gets plain lines, not carriage returns
     world = tunnels.load(cfg.tunnel)
     model, meta = load_policy(cfg.policy or default_policy())
     net = MeanAction(model.policy).eval()
@@ -289,9 +289,12 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
             result.frames += 1
             cmd_pub.put(encode_json({"seq": f.seq, "t": f.t, "action": action.tolist(),
                                      "target": target.tolist()}))
-            if progress and result.frames % 20 == 0:
+            if redraw and result.frames % 20 == 0:
                 print(f"\rfly: t={f.t - t0:5.1f} s  x={x:6.2f} m  frames={result.frames}",
                       end="", file=sys.stderr, flush=True)
+            elif progress and not redraw and result.frames == 1:
+                print(f"fly: flying from x={x:.2f} m (first setpoint answers frame {f.seq})",
+                      file=sys.stderr, flush=True)
         result.lost_frames = gaps.lost
         if result.time == 0.0 and t0 is not None and result.trajectory:
             result.time = len(result.trajectory) * task.dt
@@ -300,7 +303,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
             link.land()
             link.wait_for(lambda: not link.armed, 60.0, "landing (disarm on touchdown)")
     finally:
-        if progress:
+        if redraw:
             print(file=sys.stderr)
         sub.undeclare()
         cmd_pub.undeclare()
