@@ -39,6 +39,7 @@ from bee_sitl.task import (
     velocity_ned,
 )
 from tunnels import Tunnel
+from vehicle import DEFAULT_AIRFRAME
 
 
 class BeeTunnelEnv(gym.Env):
@@ -57,6 +58,7 @@ class BeeTunnelEnv(gym.Env):
         render_mode: str | None = None,
         vehicle_params: dict | None = None,
         generator_options: dict | None = None,
+        airframe: str = DEFAULT_AIRFRAME,
     ) -> None:
         if spawn not in ("train", "test"):
             raise ValueError(f"spawn {spawn!r}: choose 'train' or 'test'")
@@ -72,8 +74,9 @@ class BeeTunnelEnv(gym.Env):
         self.frame_stack = frame_stack
         self.task = task if isinstance(task, Task) else Task(**(task or {}))
         self.render_mode = render_mode
+        self.airframe = airframe
         self.scene = Scene(self._tunnels[self.tunnel_names[0]], self.camera_config, self.task,
-                           vehicle_params)
+                           airframe, vehicle_params)
         self.quad = self.scene.quad
         self.camera = self.scene.camera
 
@@ -173,6 +176,6 @@ class BeeTunnelEnv(gym.Env):
         return {
             "tunnels": list(self.tunnel_names), "spawn": self.spawn, "generated": self.generated,
             "camera": asdict(self.camera_config), "frame_stack": self.frame_stack,
-            "task": self.task.to_dict(),
+            "task": self.task.to_dict(), "airframe": self.airframe,
         }
 

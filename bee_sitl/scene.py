@@ -13,16 +13,21 @@ import tunnels
 from bee_sitl.camera import CameraConfig, FlowCamera, Frame
 from bee_sitl.task import PAPER_TASK, Task
 from tunnels import Tunnel
-from vehicle import Quadrotor
+from vehicle import DEFAULT_AIRFRAME, Quadrotor, load_params
 
 
 class Scene:
     """Tunnel + quadrotor + camera. ``tunnel`` may be swapped between episodes."""
 
     def __init__(self, tunnel: Tunnel, camera: CameraConfig | None = None,
-                 task: Task = PAPER_TASK, vehicle_params: dict | None = None) -> None:
+                 task: Task = PAPER_TASK, airframe: str = DEFAULT_AIRFRAME,
+                 vehicle_params: dict | None = None) -> None:
+        """``airframe``: a parameter set by name or path (``vehicle.airframe.params``), with
+        ``vehicle_params`` (ArduPilot names and units) over it."""
         self.tunnel = tunnel
-        self.quad = Quadrotor(vehicle_params)
+        params = load_params(airframe)
+        params.update({k.upper(): float(v) for k, v in (vehicle_params or {}).items()})
+        self.quad = Quadrotor(params)
         task.check_period(self.quad.control_period)
         self.camera = FlowCamera(camera or CameraConfig())
 

@@ -16,10 +16,16 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import shutil
 from pathlib import Path
 
-from bee_sitl.learning.checkpoint import SHIPPED, load_policy, read_meta, write_meta
+from bee_sitl.learning.checkpoint import (
+    SHIPPED,
+    env_kwargs,
+    load_policy,
+    read_meta,
+    save_for_shipping,
+    write_meta,
+)
 from bee_sitl.learning.evaluate import policy_actor, run_episodes, summarise
 from bee_sitl.progress import bar
 
@@ -38,7 +44,7 @@ def validate(ckpt: Path, episodes: int, seed: int) -> dict:
     model, meta = load_policy(ckpt)
     env = meta["env"]
     eps = run_episodes(policy_actor(model), env["tunnels"], episodes, seed=seed, spawn="train",
-                       env_kwargs={"camera": env["camera"], "frame_stack": env["frame_stack"]})
+                       env_kwargs=env_kwargs(meta))
     return summarise(eps)
 
 
@@ -67,7 +73,7 @@ def main() -> None:
         best = max(scores, key=lambda e: scores[e])
         src = folder / f"epoch{best:03d}.zip"
         dst = out / f"agent{agent}.zip"
-        shutil.copyfile(src, dst)
+        save_for_shipping(load_policy(src)[0], dst)  # without the optimizer's state
         meta = read_meta(src)
         meta["selection"] = {
             "rule": __doc__.split("\n\n")[2].replace("\n", " ").strip(),
@@ -78,12 +84,14 @@ def main() -> None:
         write_meta(dst, **{k: v for k, v in meta.items() if k not in ("package", "version")})
         print(f"{folder.name}: shipped epoch {best} (validation success "
               f"{scores[best][0]:.0%}) -> {dst}")
+    first = json.loads((agents[0] / "last.json").read_text())
     (out / "README.md").write_text(
         "# Shipped agents\n\nFour independently seeded PPO agents trained with the paper's "
-        "settings by\n\n    " + json.loads((agents[0] / "last.json").read_text())["command"]
-        + "\n\nand picked by validation with `python scripts/ship_agents.py --run "
-        f"{args.run}` (see that script for the rule). Each `.json` holds the env options, seed, "
-        "training command and selection.\n")
+        f"settings on the `{first['env'].get('airframe', 'quad450-unshaped')}` airframe by\n\n"
+        "    " + first["command"] + "\n\nand picked by validation with `python "
+        f"scripts/ship_agents.py --run {args.run}` (see that script for the rule). Each `.json` "
+        "holds the env options (camera, task, airframe), seed, training command and selection; "
+        "the `.zip` files carry no optimizer state.\n")
 
 
 if __name__ == "__main__":

@@ -296,7 +296,10 @@ def test_local_ned_setpoint_moves_east(flying):
     n0 = s.ap.setpoints_received
     s.run(2.0, setpoint={"vy": 1.0})
     x, y, z, _, vy, _ = s.position()
-    assert 1.5 <= y - y0 <= 2.1 and abs(x - x0) < 0.1 and abs(z - z0) < 0.05
+    # GUIDED shaping (jerk 5 m/s^3, KPa = 5 / 2.5 = 2 /s): the desired velocity ramps as
+    # 5 t^2 / 2 until 5 t = 2 (1 - 2.5 t^2), t = 0.31 s, then closes the rest,
+    # 0.77 m/s, as e^(-2 t); its integral over 2 s, which the vehicle tracks, is 1.35 m
+    assert 1.25 <= y - y0 <= 1.45 and abs(x - x0) < 0.1 and abs(z - z0) < 0.05
     assert vy == pytest.approx(1.0, abs=0.1)
     assert s.ap.setpoints_received - n0 == 40
     target = s.last("POSITION_TARGET_LOCAL_NED")
@@ -316,7 +319,7 @@ def test_body_ned_forward_is_east_when_facing_east(flying):
     x0, y0, *_ = s.position()
     s.run(2.0, setpoint={"vx": 1.0, "frame": M.MAV_FRAME_BODY_NED})
     x, y, *_ = s.position()
-    assert 1.5 <= y - y0 <= 2.1 and abs(x - x0) < 0.1
+    assert 1.25 <= y - y0 <= 1.45 and abs(x - x0) < 0.1  # 1.35 m: see the LOCAL_NED test
 
 
 def test_body_offset_ned_starboard_is_south_when_facing_east(flying):
@@ -325,7 +328,7 @@ def test_body_offset_ned_starboard_is_south_when_facing_east(flying):
     x0, y0, *_ = s.position()
     s.run(2.0, setpoint={"vy": 1.0, "frame": M.MAV_FRAME_BODY_OFFSET_NED})
     x, y, *_ = s.position()
-    assert 1.5 <= x0 - x <= 2.1 and abs(y - y0) < 0.1
+    assert 1.25 <= x0 - x <= 1.45 and abs(y - y0) < 0.1  # 1.35 m: see the LOCAL_NED test
 
 
 def test_vz_integrates_the_height_target_and_zero_holds_it(flying):
@@ -433,7 +436,7 @@ def test_bad_setpoints_are_rejected_and_stop_the_vehicle(flying, bad, reason):
     s = flying
     s.run(2.0, setpoint={"vy": 1.0})
     s.setpoint(**bad)
-    s.run(2.0)
+    s.run(3.0)  # the shaped stop from 1 m/s: e^(-2 t) of it is left after the jerk ramp
     assert (M.MAV_SEVERITY_WARNING, f"Setpoint rejected: {reason}") in s.texts()
     assert s.ap.setpoints_rejected == 1
     _, _, z, vx, vy, _ = s.position()

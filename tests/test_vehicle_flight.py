@@ -108,10 +108,12 @@ def test_hover_after_takeoff_holds_height_and_drifts_less_than_5_cm(quad):
 @pytest.mark.parametrize("velocity, name", [((2.0, 0.0), "forward"), ((0.0, 2.0), "sideways"),
                                             ((-2.0, 0.0), "backward"), ((0.0, -2.0), "port")])
 def test_2_mps_step_response(quad, velocity, name):
-    log = fly_step(quad, velocity, height=HEIGHT, sample=quad.dt)
+    # the ArduCopter firmware's GUIDED step (benchmarks/reference): 90 % at 1.24 s, 0.2 %
+    # overshoot; within the fidelity targets: +-10 % and 2 points
+    log = fly_step(quad, velocity, height=HEIGHT, sample=quad.dt, duration=4.0)  # as recorded
     m = step_metrics(log)
-    assert m.rise_time_90 <= 1.0, name
-    assert m.overshoot < 0.15, name
+    assert 1.24 * 0.9 <= m.rise_time_90 <= 1.24 * 1.1, name
+    assert m.overshoot < 0.002 + 0.02, name
     assert m.height_change < 0.05, name
     assert m.cross_track_speed < 0.05, name
     # and it settles on the target
@@ -120,7 +122,7 @@ def test_2_mps_step_response(quad, velocity, name):
 
 def test_heading_frame_step_with_yaw_30_moves_along_the_rotated_axis(quad):
     yaw = math.radians(30.0)
-    log = fly_step(quad, (2.0, 0.0), height=HEIGHT, frame="heading", yaw=yaw, duration=3.0)
+    log = fly_step(quad, (2.0, 0.0), height=HEIGHT, frame="heading", yaw=yaw, duration=4.0)
     d = log.position[-1, :2] - log.position[0, :2]
     # 2 m/s along x rotated by +30 deg about down: north cos30, east sin30
     assert math.degrees(math.atan2(d[1], d[0])) == pytest.approx(30.0, abs=2.0)
@@ -128,7 +130,8 @@ def test_heading_frame_step_with_yaw_30_moves_along_the_rotated_axis(quad):
                                                                      math.sin(yaw)]), atol=0.05)
     assert np.abs(log.euler[:, 2] - yaw).max() < math.radians(2.0)  # yaw held
     m = step_metrics(log)
-    assert m.rise_time_90 <= 1.0 and m.overshoot < 0.15 and m.height_change < 0.05
+    assert 1.24 * 0.9 <= m.rise_time_90 <= 1.24 * 1.1
+    assert m.overshoot < 0.022 and m.height_change < 0.05
 
 
 @settings(max_examples=25, deadline=None)

@@ -95,7 +95,9 @@ def max_tilt_in_step(q: Quadrotor) -> float:
 
 def test_set_param_takes_effect_live_and_survives_reset():
     q = Quadrotor()
-    assert max_tilt_in_step(q) > math.radians(20)
+    # the shaped 2 m/s step peaks near 3 m/s^2 (WPNAV_ACCEL plus the position correction):
+    # atan(3 / 9.81) = 17 degrees
+    assert max_tilt_in_step(q) > math.radians(15)
     q.set_param("ANGLE_MAX", 1000)  # 10 degrees
     assert q.params["ANGLE_MAX"] == 1000
     # reset re-applies the current parameters (JSBSim's own reset would restore its defaults)

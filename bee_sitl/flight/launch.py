@@ -88,7 +88,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     import tunnels
     from bee_sitl.config import build
-    from bee_sitl.learning.checkpoint import default_policy, read_meta
+    from bee_sitl.learning.checkpoint import default_policy, env_kwargs, read_meta
 
     try:
         args = build(LaunchConfig, parser().parse_args(argv))
@@ -115,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sim = children.start([*py, "sim", "--tunnel", args.tunnel, "--mavlink",
                               f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
-                              "--start", args.start, "--seed", str(args.seed), "--vehicle",
+                              "--start", args.start, "--seed", str(args.seed),
+                              "--airframe", env_kwargs(meta)["airframe"], "--vehicle",
                               args.vehicle, "--size",
                               f"{cam['width']}x{cam['height']}", "--quiet", *timing]
                              + (["--log-magnitude"] if cam.get("log_magnitude") else []))

@@ -32,6 +32,7 @@ from bee_sitl.config import option
 from bee_sitl.frames import DEFAULT_ENDPOINT, FlowFrame, encode_json, key, zenoh_config
 from bee_sitl.progress import interactive
 from bee_sitl.scene import Scene
+from vehicle import DEFAULT_AIRFRAME
 from vehicle.autopilot import DEFAULT_URL, Autopilot
 from vehicle.autopilot.lockstep import Lockstep
 
@@ -57,6 +58,8 @@ class SimConfig:
                                                        choices=("test", "train")))
     seed: int = field(default=0, metadata=option("draws the spawn point"))
     camera: CameraConfig = field(default_factory=CameraConfig)  # CLI: --size, --log-magnitude
+    airframe: str = field(default=DEFAULT_AIRFRAME, metadata=option(
+        "the airframe's parameter set: a name (quad450, quad450-unshaped) or a .parm path"))
     duration: float = field(default=math.inf, metadata=option(
         "simulated seconds, then exit (default: until stopped)"))
     signing_key: str | None = field(default=None, metadata=option(
@@ -71,7 +74,7 @@ class Sim:
         import zenoh
 
         self.opt = opt
-        self.scene = Scene(tunnels.load(opt.tunnel), opt.camera)
+        self.scene = Scene(tunnels.load(opt.tunnel), opt.camera, airframe=opt.airframe)
         self.world = self.scene.tunnel
         self.quad = self.scene.quad
         # a passphrase: the autopilot's link derives the key (vehicle.autopilot.link)

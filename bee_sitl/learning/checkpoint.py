@@ -63,6 +63,19 @@ def shipped_agents() -> list[Path]:
         if folder.is_dir() else []
 
 
+# Checkpoints from before the airframe's GUIDED shaping carry no "airframe": they were trained
+# on the parameter set kept as quad450-unshaped (docs/airframe.md).
+LEGACY_AIRFRAME = "quad450-unshaped"
+
+
+def env_kwargs(meta: dict[str, Any]) -> dict[str, Any]:
+    """BeeTunnelEnv options that fix what the checkpoint saw and flew: camera, frame stack,
+    task and airframe (the parameter set, by name)."""
+    env = meta["env"]
+    return {"camera": env["camera"], "frame_stack": env["frame_stack"], "task": env["task"],
+            "airframe": env.get("airframe", LEGACY_AIRFRAME)}
+
+
 def default_policy() -> Path:
     """The shipped agent a command flies when no --policy is given (agent 0)."""
     agents = shipped_agents()
@@ -84,6 +97,18 @@ def load_model(ckpt: str | Path, device: str = "cpu", **kwargs: Any) -> Any:
 
     return PPO.load(str(ckpt), device=device,
                     custom_objects={"policy_kwargs": policy_kwargs()}, **kwargs)
+
+
+def save_for_shipping(model: Any, path: str | Path) -> Path:
+    """Save ``model`` with a fresh, empty optimizer: the network flies and explains the same,
+    and the file is 40 % of the training checkpoint (Adam keeps two moments per weight).
+
+    Resuming training from it restarts Adam's moments, as a new run would."""
+    p = model.policy
+    p.optimizer = p.optimizer_class(p.parameters(), lr=model.lr_schedule(1.0),
+                                    **p.optimizer_kwargs)
+    model.save(str(path))
+    return Path(path)
 
 
 def load_policy(ckpt: str | Path, device: str = "cpu") -> tuple[Any, dict[str, Any]]:

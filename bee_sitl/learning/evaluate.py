@@ -20,6 +20,7 @@ import tunnels
 from bee_sitl.config import option
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.jsonfile import write_json
+from bee_sitl.learning.checkpoint import env_kwargs as checkpoint_env
 from bee_sitl.learning.checkpoint import load_policy
 from bee_sitl.scene import min_clearance
 from bee_sitl.task import Outcome, deterministic_action
@@ -187,11 +188,10 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     model, meta = load_policy(policy)
     env_opts = meta["env"]
     names = tunnels.parse_spec(cfg.tunnel) if cfg.tunnel else tuple(env_opts["tunnels"])
-    env_kwargs = {"camera": env_opts["camera"], "frame_stack": env_opts["frame_stack"],
-                  "task": env_opts["task"]}
+    kwargs = checkpoint_env(meta)
     with bar(episodes * len(names), "eval", "ep", leave=False) as b:
         eps = run_episodes(policy_actor(model), names, episodes, seed=seed,
-                           env_kwargs=env_kwargs, spawn=spawn, on_episode=lambda e: b.update())
+                           env_kwargs=kwargs, spawn=spawn, on_episode=lambda e: b.update())
     summary = summarise(eps)
     result = {"policy": str(policy), "spawn": spawn, "seed": seed, "episodes_per_tunnel": episodes,
               "summary": summary}

@@ -24,6 +24,7 @@ import tunnels
 from bee_sitl.camera import CameraConfig
 from bee_sitl.config import option
 from bee_sitl.task import TRAINING_TUNNELS
+from vehicle import DEFAULT_AIRFRAME
 
 # The paper's PPO settings (PAPER.md); n_steps is the epoch length.
 PAPER_PPO: dict[str, Any] = {
@@ -51,6 +52,8 @@ class TrainConfig:
     save_every_epoch: bool = field(default=False, metadata=option("keep epochNNN.zip too"))
     camera: CameraConfig = field(default_factory=CameraConfig)  # CLI: --size, --log-magnitude
     frame_stack: int = field(default=1, metadata=option("frames stacked", minimum=1))
+    airframe: str = field(default=DEFAULT_AIRFRAME, metadata=option(
+        "the airframe's parameter set: a name (quad450, quad450-unshaped) or a .parm path"))
     ppo: dict[str, Any] = field(default_factory=lambda: dict(PAPER_PPO))
 
     def agent_seed(self, agent: int) -> int:
@@ -58,7 +61,8 @@ class TrainConfig:
 
     def env_kwargs(self) -> dict[str, Any]:
         """BeeTunnelEnv options beyond the tunnels and spawn: what fixes the observation."""
-        return {"camera": asdict(self.camera), "frame_stack": self.frame_stack}
+        return {"camera": asdict(self.camera), "frame_stack": self.frame_stack,
+                "airframe": self.airframe}
 
     def identity(self) -> dict[str, Any]:
         """What must match for a run folder to be resumed rather than refused."""

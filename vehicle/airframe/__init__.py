@@ -9,10 +9,11 @@ code. Never imports ``vehicle.autopilot``: the airframe flies without MAVLink.
 
 from vehicle.airframe.controller import FlightController, Phase
 from vehicle.airframe.fdm import FDM, MODEL, ROOT_DIR
-from vehicle.airframe.params import DEFAULT_PARAM_FILE, load_params, to_si
+from vehicle.airframe.params import DEFAULT_AIRFRAME, DEFAULT_PARAM_FILE, load_params, to_si
 from vehicle.airframe.quadrotor import Quadrotor, State
 
 __all__ = [
+    "DEFAULT_AIRFRAME",
     "DEFAULT_PARAM_FILE",
     "FDM",
     "MODEL",

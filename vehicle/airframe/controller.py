@@ -64,8 +64,9 @@ class FlightController:
         self._climb = n("ap/cmd/climb-mps")
         self._yaw = n("ap/cmd/yaw-rad")
         self._throttle = n("ap/z/throttle").get_double_value
-        self._roll_cmd = n("ap/att/roll-cmd-rad").get_double_value
-        self._pitch_cmd = n("ap/att/pitch-cmd-rad").get_double_value
+        # the attitude target the rate loop flies (the shaped one, as ArduCopter's crash check)
+        self._roll_cmd = n("ap/att/roll-tgt-rad").get_double_value
+        self._pitch_cmd = n("ap/att/pitch-tgt-rad").get_double_value
         self._vd = n("velocities/v-down-fps").get_double_value
         self._roll = n("attitude/phi-rad").get_double_value
         self._pitch = n("attitude/theta-rad").get_double_value
@@ -73,6 +74,7 @@ class FlightController:
         self._omega_max = n("rotor/param/omega-max-rad_sec").get_double_value
         self._omega = [n(f"rotor/m{i}/omega-rad_sec") for i in range(1, 5)]
         self._states = {s: n(f"ap/state/{s}") for s in ("i-vn", "i-ve", "i-accz", "acc-scale")}
+        self._shaped_vel = (n("ap/shape/vn"), n("ap/shape/ve"))  # the shaping's desired velocity
         self._reset_values: list[tuple[object, float]] = []
         self.phase = Phase.LANDED
         self.restore()
@@ -134,6 +136,8 @@ class FlightController:
             (self._armed, 0.0 if on_ground else 1.0), (self._landed, 1.0 if on_ground else 0.0),
             (self._states["i-vn"], 0.0), (self._states["i-ve"], 0.0),
             (self._states["acc-scale"], 1.0),
+            # the shaping starts where the vehicle is: flying at its velocity, not from rest
+            (self._shaped_vel[0], vn), (self._shaped_vel[1], ve),
         ]
 
     def restore(self) -> None:

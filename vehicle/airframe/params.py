@@ -16,6 +16,7 @@ from pathlib import Path
 
 PARAMS_DIR = Path(__file__).resolve().parent / "params"
 DEFAULT_PARAM_FILE = PARAMS_DIR / "quad450.parm"
+DEFAULT_AIRFRAME = DEFAULT_PARAM_FILE.stem  # the parameter set a vehicle is built with
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +38,17 @@ SPECS: dict[str, ParamSpec] = {
     "PSC_VELXY_P": ParamSpec("1/s", 1.0, _AP + "psc_velxy_p"),
     "PSC_VELXY_I": ParamSpec("1/s^2", 1.0, _AP + "psc_velxy_i"),
     "PSC_VELXY_IMAX": ParamSpec("cm/s^2", 0.01, _AP + "psc_velxy_imax"),
+    "PSC_VELXY_D": ParamSpec("s", 1.0, _AP + "psc_velxy_d"),
+    "PSC_VELXY_FLTE": ParamSpec("Hz", 1.0, _AP + "psc_velxy_flte"),
+    "PSC_VELXY_FLTD": ParamSpec("Hz", 1.0, _AP + "psc_velxy_fltd"),
+    "PSC_POSXY_P": ParamSpec("1/s", 1.0, _AP + "psc_posxy_p"),
+    "PSC_JERK_XY": ParamSpec("m/s^3", 1.0, _AP + "psc_jerk_xy"),
+    "WPNAV_ACCEL": ParamSpec("cm/s^2", 0.01, _AP + "wpnav_accel"),
+    "WPNAV_SPEED": ParamSpec("cm/s", 0.01, _AP + "wpnav_speed"),
+    "ATC_INPUT_TC": ParamSpec("s", 1.0, _AP + "atc_input_tc"),
+    "ATC_ACCEL_R_MAX": ParamSpec("cdeg/s^2", _CDEG, _AP + "atc_accel_r_max"),
+    "ATC_ACCEL_P_MAX": ParamSpec("cdeg/s^2", _CDEG, _AP + "atc_accel_p_max"),
+    "BEE_GUID_SHAPE": ParamSpec("bool", 1.0, _AP + "bee_guid_shape"),
     "ANGLE_MAX": ParamSpec("cdeg", _CDEG, _AP + "angle_max"),
     "PSC_POSZ_P": ParamSpec("1/s", 1.0, _AP + "psc_posz_p"),
     "PSC_VELZ_P": ParamSpec("1/s", 1.0, _AP + "psc_velz_p"),
@@ -96,8 +108,23 @@ def parse_parm(text: str, source: str = "<string>") -> dict[str, float]:
     return values
 
 
+def param_file(name_or_path: str | Path) -> Path:
+    """A parameter set by name (``"quad450-unshaped"``: a ``.parm`` beside the default) or path.
+
+    Names let a checkpoint say which airframe it was trained on without a machine path.
+    """
+    p = Path(name_or_path)
+    if p.suffix != ".parm" and (PARAMS_DIR / f"{p.name}.parm").is_file() and p.name == str(p):
+        return PARAMS_DIR / f"{p.name}.parm"
+    if not p.is_file():
+        names = ", ".join(sorted(f.stem for f in PARAMS_DIR.glob("*.parm")))
+        raise ValueError(f"{name_or_path}: no such parameter set; choose one of {names} or "
+                         "give a path to a .parm file")
+    return p
+
+
 def load_params(path: str | Path | None = None) -> dict[str, float]:
-    """Load a parameter file (default: the quad450 file) over the defaults.
+    """Load a parameter set (a name or a file; default: the quad450 file) over the defaults.
 
     The default file defines every parameter; a user file only needs the ones it changes.
     Values are in ArduPilot units, as written; use :func:`to_si` to convert.
@@ -106,6 +133,7 @@ def load_params(path: str | Path | None = None) -> dict[str, float]:
     missing = set(SPECS) - set(params)
     if missing:
         raise ValueError(f"{DEFAULT_PARAM_FILE}: missing parameters {sorted(missing)}")
+    path = None if path is None else param_file(path)
     if path is not None and Path(path).resolve() != DEFAULT_PARAM_FILE:
         params.update(parse_parm(Path(path).read_text(), str(path)))
     return params

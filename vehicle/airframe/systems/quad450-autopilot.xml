@@ -41,9 +41,9 @@
   <property value="0.0"> ap/cmd/yaw-rad </property>
 
   <!-- parameters (SI); names follow the ArduPilot parameter each comes from -->
-  <property value="3.0"> ap/param/psc_velxy_p </property>     <!-- 1/s -->
-  <property value="1.5"> ap/param/psc_velxy_i </property>     <!-- 1/s^2 -->
-  <property value="2.0"> ap/param/psc_velxy_imax </property>  <!-- m/s^2 -->
+  <property value="2.0"> ap/param/psc_velxy_p </property>     <!-- 1/s -->
+  <property value="1.0"> ap/param/psc_velxy_i </property>     <!-- 1/s^2 -->
+  <property value="10.0"> ap/param/psc_velxy_imax </property> <!-- m/s^2 -->
   <property value="1.0"> ap/param/psc_posz_p </property>      <!-- 1/s -->
   <property value="5.0"> ap/param/psc_velz_p </property>      <!-- 1/s -->
   <property value="0.05"> ap/param/psc_accz_p </property>     <!-- throttle per m/s^2 -->
@@ -69,6 +69,38 @@
   <property value="0.08"> ap/param/atc_rat_yaw_i </property>
   <property value="0.0"> ap/param/atc_rat_yaw_d </property>
 
+  <!-- GUIDED velocity shaping (AC_PosControl, AC_AttitudeControl input shaping) -->
+  <property value="1.0"> ap/param/bee_guid_shape </property>  <!-- 1: ArduCopter's GUIDED shaping; 0: velocity PI only (BEE_GUID_SHAPE) -->
+  <property value="2.5"> ap/param/wpnav_accel </property>  <!-- m/s^2 (WPNAV_ACCEL) -->
+  <property value="10.0"> ap/param/wpnav_speed </property>  <!-- m/s (WPNAV_SPEED) -->
+  <property value="5.0"> ap/param/psc_jerk_xy </property>  <!-- m/s^3 (PSC_JERK_XY) -->
+  <property value="1.0"> ap/param/psc_posxy_p </property>  <!-- 1/s (PSC_POSXY_P) -->
+  <property value="0.25"> ap/param/psc_velxy_d </property>  <!-- s (PSC_VELXY_D) -->
+  <property value="5.0"> ap/param/psc_velxy_flte </property>  <!-- Hz (PSC_VELXY_FLTE) -->
+  <property value="5.0"> ap/param/psc_velxy_fltd </property>  <!-- Hz (PSC_VELXY_FLTD) -->
+  <property value="0.1"> ap/param/atc_input_tc </property>  <!-- s (ATC_INPUT_TC) -->
+  <property value="19.198621771937624"> ap/param/atc_accel_r_max </property>  <!-- rad/s^2 (ATC_ACCEL_R_MAX) -->
+  <property value="19.198621771937624"> ap/param/atc_accel_p_max </property>  <!-- rad/s^2 (ATC_ACCEL_P_MAX) -->
+
+  <!-- shaping states: desired position error, velocity, acceleration; filtered velocity
+       error and derivative; attitude target with its rate and acceleration -->
+  <property value="0.0"> ap/shape/perr-n </property>
+  <property value="0.0"> ap/shape/perr-e </property>
+  <property value="0.0"> ap/shape/vn </property>
+  <property value="0.0"> ap/shape/ve </property>
+  <property value="0.0"> ap/shape/an </property>
+  <property value="0.0"> ap/shape/ae </property>
+  <property value="0.0"> ap/pid/ef-n </property>
+  <property value="0.0"> ap/pid/ef-e </property>
+  <property value="0.0"> ap/pid/df-n </property>
+  <property value="0.0"> ap/pid/df-e </property>
+  <property value="0.0"> ap/cm/roll </property>
+  <property value="0.0"> ap/cm/roll-rate </property>
+  <property value="0.0"> ap/cm/roll-acc </property>
+  <property value="0.0"> ap/cm/pitch </property>
+  <property value="0.0"> ap/cm/pitch-rate </property>
+  <property value="0.0"> ap/cm/pitch-acc </property>
+
   <!-- integrator states -->
   <property value="0.0"> ap/state/i-vn </property>
   <property value="0.0"> ap/state/i-ve </property>
@@ -77,97 +109,125 @@
 
   <channel name="position controller" execrate="3">
 
-    <!-- horizontal velocity errors, m/s -->
+    <!-- desired position, kept as the error p_des - p: it moves with the desired velocity and acceleration, against the measured velocity -->
+    <fcs_function name="ap/shape/perr-n-raw">
+      <function><sum><property>ap/shape/perr-n</property><product><property>simulation/channel-dt</property><sum><property>ap/shape/vn</property><product><value> 0.5 </value><property>ap/shape/an</property><property>simulation/channel-dt</property></product></sum></product><product><value> -0.3048 </value><property>velocities/v-north-fps</property><property>simulation/channel-dt</property></product></sum></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/perr-e-raw">
+      <function><sum><property>ap/shape/perr-e</property><product><property>simulation/channel-dt</property><sum><property>ap/shape/ve</property><product><value> 0.5 </value><property>ap/shape/ae</property><property>simulation/channel-dt</property></product></sum></product><product><value> -0.3048 </value><property>velocities/v-east-fps</property><property>simulation/channel-dt</property></product></sum></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/perr-len-raw">
+      <function><max><value> 1e-09 </value><sqrt><sum><product><property>ap/shape/perr-n-raw</property><property>ap/shape/perr-n-raw</property></product><product><property>ap/shape/perr-e-raw</property><property>ap/shape/perr-e-raw</property></product></sum></sqrt></max></function>
+    </fcs_function>
+    <!-- the position error whose correction is WPNAV_SPEED (inverse of the square-root controller) -->
+    <fcs_function name="ap/shape/perr-max">
+      <function><ifthen><gt><product><property>ap/param/psc_posxy_p</property><quotient><property>ap/param/wpnav_accel</property><product><property>ap/param/psc_posxy_p</property><property>ap/param/psc_posxy_p</property></product></quotient></product><property>ap/param/wpnav_speed</property></gt><quotient><property>ap/param/wpnav_speed</property><property>ap/param/psc_posxy_p</property></quotient><sum><quotient><product><property>ap/param/wpnav_speed</property><property>ap/param/wpnav_speed</property></product><product><value> 2.0 </value><property>ap/param/wpnav_accel</property></product></quotient><quotient><property>ap/param/wpnav_accel</property><product><value> 2.0 </value><property>ap/param/psc_posxy_p</property><property>ap/param/psc_posxy_p</property></product></quotient></sum></ifthen></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/perr-n-upd">
+      <function><ifthen><property>ap/landed</property><value> 0.0 </value><product><property>ap/shape/perr-n-raw</property><min><value> 1.0 </value><quotient><property>ap/shape/perr-max</property><property>ap/shape/perr-len-raw</property></quotient></min></product></ifthen></function>
+      <output>ap/shape/perr-n</output>
+    </fcs_function>
+    <fcs_function name="ap/shape/perr-e-upd">
+      <function><ifthen><property>ap/landed</property><value> 0.0 </value><product><property>ap/shape/perr-e-raw</property><min><value> 1.0 </value><quotient><property>ap/shape/perr-max</property><property>ap/shape/perr-len-raw</property></quotient></min></product></ifthen></function>
+      <output>ap/shape/perr-e</output>
+    </fcs_function>
+    <!-- desired velocity integrates the desired acceleration -->
+    <fcs_function name="ap/shape/vn-upd">
+      <function><ifthen><property>ap/landed</property><value> 0.0 </value><sum><property>ap/shape/vn</property><product><property>ap/shape/an</property><property>simulation/channel-dt</property></product></sum></ifthen></function>
+      <output>ap/shape/vn</output>
+    </fcs_function>
+    <fcs_function name="ap/shape/ve-upd">
+      <function><ifthen><property>ap/landed</property><value> 0.0 </value><sum><property>ap/shape/ve</property><product><property>ap/shape/ae</property><property>simulation/channel-dt</property></product></sum></ifthen></function>
+      <output>ap/shape/ve</output>
+    </fcs_function>
+    <!-- velocity shaping: the desired acceleration heads for min(KPa |e|, WPNAV_ACCEL) along the error e = target - desired velocity, KPa = PSC_JERK_XY / WPNAV_ACCEL, changing by at most PSC_JERK_XY per second -->
+    <fcs_function name="ap/shape/ev-n">
+      <function><difference><property>ap/cmd/vn-mps</property><property>ap/shape/vn</property></difference></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/ev-e">
+      <function><difference><property>ap/cmd/ve-mps</property><property>ap/shape/ve</property></difference></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/ev-len">
+      <function><max><value> 1e-09 </value><sqrt><sum><product><property>ap/shape/ev-n</property><property>ap/shape/ev-n</property></product><product><property>ap/shape/ev-e</property><property>ap/shape/ev-e</property></product></sum></sqrt></max></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/acc-gain">
+      <function><min><quotient><property>ap/param/psc_jerk_xy</property><property>ap/param/wpnav_accel</property></quotient><quotient><property>ap/param/wpnav_accel</property><property>ap/shape/ev-len</property></quotient></min></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/da-n">
+      <function><difference><product><property>ap/shape/ev-n</property><property>ap/shape/acc-gain</property></product><property>ap/shape/an</property></difference></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/da-e">
+      <function><difference><product><property>ap/shape/ev-e</property><property>ap/shape/acc-gain</property></product><property>ap/shape/ae</property></difference></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/da-scale">
+      <function><min><value> 1.0 </value><quotient><product><property>ap/param/psc_jerk_xy</property><property>simulation/channel-dt</property></product><max><value> 1e-12 </value><sqrt><sum><product><property>ap/shape/da-n</property><property>ap/shape/da-n</property></product><product><property>ap/shape/da-e</property><property>ap/shape/da-e</property></product></sum></sqrt></max></quotient></min></function>
+    </fcs_function>
+    <fcs_function name="ap/shape/an-upd">
+      <function><ifthen><property>ap/landed</property><value> 0.0 </value><sum><property>ap/shape/an</property><product><property>ap/shape/da-n</property><property>ap/shape/da-scale</property></product></sum></ifthen></function>
+      <output>ap/shape/an</output>
+    </fcs_function>
+    <fcs_function name="ap/shape/ae-upd">
+      <function><ifthen><property>ap/landed</property><value> 0.0 </value><sum><property>ap/shape/ae</property><product><property>ap/shape/da-e</property><property>ap/shape/da-scale</property></product></sum></ifthen></function>
+      <output>ap/shape/ae</output>
+    </fcs_function>
+    <!-- position P (PSC_POSXY_P), square-root shaped beyond WPNAV_ACCEL / P^2 -->
+    <fcs_function name="ap/pos/err-len">
+      <function><max><value> 1e-09 </value><sqrt><sum><product><property>ap/shape/perr-n</property><property>ap/shape/perr-n</property></product><product><property>ap/shape/perr-e</property><property>ap/shape/perr-e</property></product></sum></sqrt></max></function>
+    </fcs_function>
+    <fcs_function name="ap/pos/gain">
+      <function><ifthen><gt><property>ap/pos/err-len</property><quotient><property>ap/param/wpnav_accel</property><product><property>ap/param/psc_posxy_p</property><property>ap/param/psc_posxy_p</property></product></quotient></gt><quotient><sqrt><product><value> 2.0 </value><property>ap/param/wpnav_accel</property><difference><property>ap/pos/err-len</property><product><value> 0.5 </value><quotient><property>ap/param/wpnav_accel</property><product><property>ap/param/psc_posxy_p</property><property>ap/param/psc_posxy_p</property></product></quotient></product></difference></product></sqrt><property>ap/pos/err-len</property></quotient><property>ap/param/psc_posxy_p</property></ifthen></function>
+    </fcs_function>
+    <!-- velocity error: desired velocity + position correction - measured (BEE_GUID_SHAPE 0: target - measured) -->
     <fcs_function name="ap/vel/err-n">
-      <function>
-        <difference>
-          <property>ap/cmd/vn-mps</property>
-          <product><property>velocities/v-north-fps</property><value> 0.3048 </value></product>
-        </difference>
-      </function>
+      <function><ifthen><property>ap/param/bee_guid_shape</property><sum><property>ap/shape/vn</property><product><property>ap/pos/gain</property><property>ap/shape/perr-n</property></product><product><value> -0.3048 </value><property>velocities/v-north-fps</property></product></sum><difference><property>ap/cmd/vn-mps</property><product><property>velocities/v-north-fps</property><value> 0.3048 </value></product></difference></ifthen></function>
     </fcs_function>
     <fcs_function name="ap/vel/err-e">
-      <function>
-        <difference>
-          <property>ap/cmd/ve-mps</property>
-          <product><property>velocities/v-east-fps</property><value> 0.3048 </value></product>
-        </difference>
-      </function>
+      <function><ifthen><property>ap/param/bee_guid_shape</property><sum><property>ap/shape/ve</property><product><property>ap/pos/gain</property><property>ap/shape/perr-e</property></product><product><value> -0.3048 </value><property>velocities/v-east-fps</property></product></sum><difference><property>ap/cmd/ve-mps</property><product><property>velocities/v-east-fps</property><value> 0.3048 </value></product></difference></ifthen></function>
     </fcs_function>
-
-    <!-- PSC_VELXY_I integrators: clipped to +-IMAX, frozen while the acceleration demand is
-         limited by ANGLE_MAX (ArduCopter's limit flags), zero on the ground. -->
+    <!-- PSC_VELXY_FLTE / _FLTD low-pass factors -->
+    <fcs_function name="ap/pid/alpha-e">
+      <function><quotient><property>simulation/channel-dt</property><sum><property>simulation/channel-dt</property><quotient><value> 1.0 </value><product><value> 6.283185307179586 </value><property>ap/param/psc_velxy_flte</property></product></quotient></sum></quotient></function>
+    </fcs_function>
+    <fcs_function name="ap/pid/alpha-d">
+      <function><quotient><property>simulation/channel-dt</property><sum><property>simulation/channel-dt</property><quotient><value> 1.0 </value><product><value> 6.283185307179586 </value><property>ap/param/psc_velxy_fltd</property></product></quotient></sum></quotient></function>
+    </fcs_function>
+    <fcs_function name="ap/pid/step-n">
+      <function><product><property>ap/pid/alpha-e</property><difference><property>ap/vel/err-n</property><property>ap/pid/ef-n</property></difference></product></function>
+    </fcs_function>
+    <fcs_function name="ap/pid/ef-n-upd">
+      <function><sum><property>ap/pid/ef-n</property><property>ap/pid/step-n</property></sum></function>
+      <output>ap/pid/ef-n</output>
+    </fcs_function>
+    <fcs_function name="ap/pid/df-n-upd">
+      <function><sum><property>ap/pid/df-n</property><product><property>ap/pid/alpha-d</property><difference><quotient><property>ap/pid/step-n</property><max><value> 1e-09 </value><property>simulation/channel-dt</property></max></quotient><property>ap/pid/df-n</property></difference></product></sum></function>
+      <output>ap/pid/df-n</output>
+    </fcs_function>
+    <fcs_function name="ap/pid/step-e">
+      <function><product><property>ap/pid/alpha-e</property><difference><property>ap/vel/err-e</property><property>ap/pid/ef-e</property></difference></product></function>
+    </fcs_function>
+    <fcs_function name="ap/pid/ef-e-upd">
+      <function><sum><property>ap/pid/ef-e</property><property>ap/pid/step-e</property></sum></function>
+      <output>ap/pid/ef-e</output>
+    </fcs_function>
+    <fcs_function name="ap/pid/df-e-upd">
+      <function><sum><property>ap/pid/df-e</property><product><property>ap/pid/alpha-d</property><difference><quotient><property>ap/pid/step-e</property><max><value> 1e-09 </value><property>simulation/channel-dt</property></max></quotient><property>ap/pid/df-e</property></difference></product></sum></function>
+      <output>ap/pid/df-e</output>
+    </fcs_function>
+    <!-- PSC_VELXY_I integrators on the filtered error: clipped to +-IMAX, frozen while the acceleration demand is limited by ANGLE_MAX, zero on the ground -->
     <fcs_function name="ap/vel/i-n-update">
-      <function>
-        <ifthen>
-          <property>ap/landed</property>
-          <value> 0.0 </value>
-          <max>
-            <product><value> -1.0 </value><property>ap/param/psc_velxy_imax</property></product>
-            <min>
-              <property>ap/param/psc_velxy_imax</property>
-              <sum>
-                <property>ap/state/i-vn</property>
-                <ifthen>
-                  <lt><property>ap/state/acc-scale</property><value> 0.999999 </value></lt>
-                  <value> 0.0 </value>
-                  <product>
-                    <property>ap/param/psc_velxy_i</property>
-                    <property>ap/vel/err-n</property>
-                    <property>simulation/channel-dt</property>
-                  </product>
-                </ifthen>
-              </sum>
-            </min>
-          </max>
-        </ifthen>
-      </function>
+      <function><ifthen><property>ap/landed</property><value> 0.0 </value><max><product><value> -1.0 </value><property>ap/param/psc_velxy_imax</property></product><min><property>ap/param/psc_velxy_imax</property><sum><property>ap/state/i-vn</property><ifthen><lt><property>ap/state/acc-scale</property><value> 0.999999 </value></lt><value> 0.0 </value><product><property>ap/param/psc_velxy_i</property><ifthen><property>ap/param/bee_guid_shape</property><property>ap/pid/ef-n</property><property>ap/vel/err-n</property></ifthen><property>simulation/channel-dt</property></product></ifthen></sum></min></max></ifthen></function>
       <output>ap/state/i-vn</output>
     </fcs_function>
     <fcs_function name="ap/vel/i-e-update">
-      <function>
-        <ifthen>
-          <property>ap/landed</property>
-          <value> 0.0 </value>
-          <max>
-            <product><value> -1.0 </value><property>ap/param/psc_velxy_imax</property></product>
-            <min>
-              <property>ap/param/psc_velxy_imax</property>
-              <sum>
-                <property>ap/state/i-ve</property>
-                <ifthen>
-                  <lt><property>ap/state/acc-scale</property><value> 0.999999 </value></lt>
-                  <value> 0.0 </value>
-                  <product>
-                    <property>ap/param/psc_velxy_i</property>
-                    <property>ap/vel/err-e</property>
-                    <property>simulation/channel-dt</property>
-                  </product>
-                </ifthen>
-              </sum>
-            </min>
-          </max>
-        </ifthen>
-      </function>
+      <function><ifthen><property>ap/landed</property><value> 0.0 </value><max><product><value> -1.0 </value><property>ap/param/psc_velxy_imax</property></product><min><property>ap/param/psc_velxy_imax</property><sum><property>ap/state/i-ve</property><ifthen><lt><property>ap/state/acc-scale</property><value> 0.999999 </value></lt><value> 0.0 </value><product><property>ap/param/psc_velxy_i</property><ifthen><property>ap/param/bee_guid_shape</property><property>ap/pid/ef-e</property><property>ap/vel/err-e</property></ifthen><property>simulation/channel-dt</property></product></ifthen></sum></min></max></ifthen></function>
       <output>ap/state/i-ve</output>
     </fcs_function>
-
-    <!-- unlimited acceleration demand, m/s^2 NED -->
+    <!-- unlimited acceleration demand, m/s^2 NED: the velocity PID plus the desired acceleration as feedforward -->
     <fcs_function name="ap/acc/n-raw">
-      <function>
-        <sum>
-          <product><property>ap/param/psc_velxy_p</property><property>ap/vel/err-n</property></product>
-          <property>ap/state/i-vn</property>
-        </sum>
-      </function>
+      <function><ifthen><property>ap/param/bee_guid_shape</property><sum><product><property>ap/param/psc_velxy_p</property><property>ap/pid/ef-n</property></product><property>ap/state/i-vn</property><product><property>ap/param/psc_velxy_d</property><property>ap/pid/df-n</property></product><property>ap/shape/an</property></sum><sum><product><property>ap/param/psc_velxy_p</property><property>ap/vel/err-n</property></product><property>ap/state/i-vn</property></sum></ifthen></function>
     </fcs_function>
     <fcs_function name="ap/acc/e-raw">
-      <function>
-        <sum>
-          <product><property>ap/param/psc_velxy_p</property><property>ap/vel/err-e</property></product>
-          <property>ap/state/i-ve</property>
-        </sum>
-      </function>
+      <function><ifthen><property>ap/param/bee_guid_shape</property><sum><product><property>ap/param/psc_velxy_p</property><property>ap/pid/ef-e</property></product><property>ap/state/i-ve</property><product><property>ap/param/psc_velxy_d</property><property>ap/pid/df-e</property></product><property>ap/shape/ae</property></sum><sum><product><property>ap/param/psc_velxy_p</property><property>ap/vel/err-e</property></product><property>ap/state/i-ve</property></sum></ifthen></function>
     </fcs_function>
 
     <!-- vector limit |a| <= g tan(ANGLE_MAX), keeping the direction -->
@@ -229,6 +289,57 @@
           </quotient>
         </atan>
       </function>
+    </fcs_function>
+
+    <!-- attitude input shaping (ATC_INPUT_TC, ATC_ACCEL_R/P_MAX): the attitude target follows the lean command as a critically damped second-order system with time constant ATC_INPUT_TC, its acceleration and jerk limited; its rate and acceleration feed the rate loop forward -->
+    <fcs_function name="ap/cm/roll-upd">
+      <function><sum><property>ap/cm/roll</property><product><property>ap/cm/roll-rate</property><property>simulation/channel-dt</property></product></sum></function>
+      <output>ap/cm/roll</output>
+    </fcs_function>
+    <fcs_function name="ap/cm/roll-err">
+      <function><difference><property>ap/att/roll-cmd-rad</property><property>ap/cm/roll</property></difference></function>
+    </fcs_function>
+    <fcs_function name="ap/cm/roll-vc">
+      <function><product><sign><property>ap/cm/roll-err</property></sign><min><quotient><abs><property>ap/cm/roll-err</property></abs><max><value> 1e-09 </value><property>simulation/channel-dt</property></max></quotient><ifthen><gt><abs><property>ap/cm/roll-err</property></abs><product><property>ap/param/atc_accel_r_max</property><property>ap/param/atc_input_tc</property><property>ap/param/atc_input_tc</property></product></gt><sqrt><product><value> 2.0 </value><property>ap/param/atc_accel_r_max</property><difference><abs><property>ap/cm/roll-err</property></abs><product><value> 0.5 </value><product><property>ap/param/atc_accel_r_max</property><property>ap/param/atc_input_tc</property><property>ap/param/atc_input_tc</property></product></product></difference></product></sqrt><product><quotient><value> 1.0 </value><property>ap/param/atc_input_tc</property></quotient><abs><property>ap/cm/roll-err</property></abs></product></ifthen></min></product></function>
+    </fcs_function>
+    <fcs_function name="ap/cm/roll-vc2">
+      <function><sum><property>ap/cm/roll-vc</property><ifthen><gt><product><property>ap/cm/roll-vc</property><property>ap/cm/roll-rate</property></product><value> 0.0 </value></gt><ifthen><le><abs><property>ap/cm/roll-err</property></abs><product><property>ap/param/atc_accel_r_max</property><property>ap/param/atc_input_tc</property><property>ap/param/atc_input_tc</property></product></le><product><value> -1.0 </value><property>ap/cm/roll-rate</property></product><product><value> -1.0 </value><quotient><product><property>ap/param/atc_accel_r_max</property><property>ap/param/atc_input_tc</property></product><max><value> 1e-09 </value><abs><property>ap/cm/roll-vc</property></abs></max></quotient><property>ap/cm/roll-rate</property></product></ifthen><value> 0.0 </value></ifthen></sum></function>
+    </fcs_function>
+    <fcs_function name="ap/cm/roll-acc-upd">
+      <function><sum><property>ap/cm/roll-acc</property><max><product><value> -1.0 </value><product><quotient><property>ap/param/atc_accel_r_max</property><property>ap/param/atc_input_tc</property></quotient><property>simulation/channel-dt</property></product></product><min><product><quotient><property>ap/param/atc_accel_r_max</property><property>ap/param/atc_input_tc</property></quotient><property>simulation/channel-dt</property></product><difference><max><product><value> -1.0 </value><property>ap/param/atc_accel_r_max</property></product><min><property>ap/param/atc_accel_r_max</property><product><difference><property>ap/cm/roll-vc2</property><property>ap/cm/roll-rate</property></difference><quotient><value> 1.0 </value><property>ap/param/atc_input_tc</property></quotient></product></min></max><property>ap/cm/roll-acc</property></difference></min></max></sum></function>
+      <output>ap/cm/roll-acc</output>
+    </fcs_function>
+    <fcs_function name="ap/cm/roll-rate-upd">
+      <function><sum><property>ap/cm/roll-rate</property><product><property>ap/cm/roll-acc</property><property>simulation/channel-dt</property></product></sum></function>
+      <output>ap/cm/roll-rate</output>
+    </fcs_function>
+    <fcs_function name="ap/cm/pitch-upd">
+      <function><sum><property>ap/cm/pitch</property><product><property>ap/cm/pitch-rate</property><property>simulation/channel-dt</property></product></sum></function>
+      <output>ap/cm/pitch</output>
+    </fcs_function>
+    <fcs_function name="ap/cm/pitch-err">
+      <function><difference><property>ap/att/pitch-cmd-rad</property><property>ap/cm/pitch</property></difference></function>
+    </fcs_function>
+    <fcs_function name="ap/cm/pitch-vc">
+      <function><product><sign><property>ap/cm/pitch-err</property></sign><min><quotient><abs><property>ap/cm/pitch-err</property></abs><max><value> 1e-09 </value><property>simulation/channel-dt</property></max></quotient><ifthen><gt><abs><property>ap/cm/pitch-err</property></abs><product><property>ap/param/atc_accel_p_max</property><property>ap/param/atc_input_tc</property><property>ap/param/atc_input_tc</property></product></gt><sqrt><product><value> 2.0 </value><property>ap/param/atc_accel_p_max</property><difference><abs><property>ap/cm/pitch-err</property></abs><product><value> 0.5 </value><product><property>ap/param/atc_accel_p_max</property><property>ap/param/atc_input_tc</property><property>ap/param/atc_input_tc</property></product></product></difference></product></sqrt><product><quotient><value> 1.0 </value><property>ap/param/atc_input_tc</property></quotient><abs><property>ap/cm/pitch-err</property></abs></product></ifthen></min></product></function>
+    </fcs_function>
+    <fcs_function name="ap/cm/pitch-vc2">
+      <function><sum><property>ap/cm/pitch-vc</property><ifthen><gt><product><property>ap/cm/pitch-vc</property><property>ap/cm/pitch-rate</property></product><value> 0.0 </value></gt><ifthen><le><abs><property>ap/cm/pitch-err</property></abs><product><property>ap/param/atc_accel_p_max</property><property>ap/param/atc_input_tc</property><property>ap/param/atc_input_tc</property></product></le><product><value> -1.0 </value><property>ap/cm/pitch-rate</property></product><product><value> -1.0 </value><quotient><product><property>ap/param/atc_accel_p_max</property><property>ap/param/atc_input_tc</property></product><max><value> 1e-09 </value><abs><property>ap/cm/pitch-vc</property></abs></max></quotient><property>ap/cm/pitch-rate</property></product></ifthen><value> 0.0 </value></ifthen></sum></function>
+    </fcs_function>
+    <fcs_function name="ap/cm/pitch-acc-upd">
+      <function><sum><property>ap/cm/pitch-acc</property><max><product><value> -1.0 </value><product><quotient><property>ap/param/atc_accel_p_max</property><property>ap/param/atc_input_tc</property></quotient><property>simulation/channel-dt</property></product></product><min><product><quotient><property>ap/param/atc_accel_p_max</property><property>ap/param/atc_input_tc</property></quotient><property>simulation/channel-dt</property></product><difference><max><product><value> -1.0 </value><property>ap/param/atc_accel_p_max</property></product><min><property>ap/param/atc_accel_p_max</property><product><difference><property>ap/cm/pitch-vc2</property><property>ap/cm/pitch-rate</property></difference><quotient><value> 1.0 </value><property>ap/param/atc_input_tc</property></quotient></product></min></max><property>ap/cm/pitch-acc</property></difference></min></max></sum></function>
+      <output>ap/cm/pitch-acc</output>
+    </fcs_function>
+    <fcs_function name="ap/cm/pitch-rate-upd">
+      <function><sum><property>ap/cm/pitch-rate</property><product><property>ap/cm/pitch-acc</property><property>simulation/channel-dt</property></product></sum></function>
+      <output>ap/cm/pitch-rate</output>
+    </fcs_function>
+    <!-- the attitude target the rate loop flies (and the crash check compares) -->
+    <fcs_function name="ap/att/roll-tgt-rad">
+      <function><ifthen><property>ap/param/bee_guid_shape</property><property>ap/cm/roll</property><property>ap/att/roll-cmd-rad</property></ifthen></function>
+    </fcs_function>
+    <fcs_function name="ap/att/pitch-tgt-rad">
+      <function><ifthen><property>ap/param/bee_guid_shape</property><property>ap/cm/pitch</property><property>ap/att/pitch-cmd-rad</property></ifthen></function>
     </fcs_function>
 
     <!-- vertical: height -> climb rate (WPNAV_SPEED_UP/DN) -> acceleration -->
@@ -395,26 +506,28 @@
          (the euler-rate targets are written inline to save FCS components) -->
     <fcs_function name="ap/rate/err-p">
       <function>
+        <sum><product><property>ap/param/bee_guid_shape</property><property>ap/cm/roll-rate</property></product>
         <difference>
           <difference>
             <product>
               <property>ap/param/atc_ang_rll_p</property>
-              <difference><property>ap/att/roll-cmd-rad</property><property>attitude/phi-rad</property></difference>
+              <difference><property>ap/att/roll-tgt-rad</property><property>attitude/phi-rad</property></difference>
             </product>
             <product><sin><property>attitude/theta-rad</property></sin><property>ap/att/yaw-rate-cmd</property></product>
           </difference>
           <property>velocities/p-rad_sec</property>
         </difference>
-      </function>
+      </sum></function>
     </fcs_function>
     <fcs_function name="ap/rate/err-q">
       <function>
+        <sum><product><property>ap/param/bee_guid_shape</property><cos><property>attitude/phi-rad</property></cos><property>ap/cm/pitch-rate</property></product>
         <difference>
           <sum>
             <product>
               <cos><property>attitude/phi-rad</property></cos>
               <property>ap/param/atc_ang_pit_p</property>
-              <difference><property>ap/att/pitch-cmd-rad</property><property>attitude/theta-rad</property></difference>
+              <difference><property>ap/att/pitch-tgt-rad</property><property>attitude/theta-rad</property></difference>
             </product>
             <product>
               <sin><property>attitude/phi-rad</property></sin>
@@ -424,10 +537,11 @@
           </sum>
           <property>velocities/q-rad_sec</property>
         </difference>
-      </function>
+      </sum></function>
     </fcs_function>
     <fcs_function name="ap/rate/err-r">
       <function>
+        <sum><product><value> -1.0 </value><property>ap/param/bee_guid_shape</property><sin><property>attitude/phi-rad</property></sin><property>ap/cm/pitch-rate</property></product>
         <difference>
           <difference>
             <product>
@@ -438,12 +552,12 @@
             <product>
               <sin><property>attitude/phi-rad</property></sin>
               <property>ap/param/atc_ang_pit_p</property>
-              <difference><property>ap/att/pitch-cmd-rad</property><property>attitude/theta-rad</property></difference>
+              <difference><property>ap/att/pitch-tgt-rad</property><property>attitude/theta-rad</property></difference>
             </product>
           </difference>
           <property>velocities/r-rad_sec</property>
         </difference>
-      </function>
+      </sum></function>
     </fcs_function>
 
     <!-- Rate PIDs (ATC_RAT_*). The D term acts on the measured angular acceleration
@@ -484,12 +598,19 @@
       </function>
     </fcs_function>
 
+    <!-- the D term acts on the angular acceleration relative to the shaped target's -->
+    <fcs_function name="ap/rate/pdot-rel">
+      <function><difference><property>accelerations/pdot-rad_sec2</property><product><property>ap/param/bee_guid_shape</property><property>ap/cm/roll-acc</property></product></difference></function>
+    </fcs_function>
+    <fcs_function name="ap/rate/qdot-rel">
+      <function><difference><property>accelerations/qdot-rad_sec2</property><product><property>ap/param/bee_guid_shape</property><cos><property>attitude/phi-rad</property></cos><property>ap/cm/pitch-acc</property></product></difference></function>
+    </fcs_function>
     <pid name="ap/rate/roll-pid">
       <input>ap/rate/err-p</input>
       <kp>ap/param/atc_rat_rll_p</kp>
       <ki type="rect">ap/param/atc_rat_rll_i</ki>
       <kd>-ap/param/atc_rat_rll_d</kd>
-      <pvdot>accelerations/pdot-rad_sec2</pvdot>
+      <pvdot>ap/rate/pdot-rel</pvdot>
       <trigger>ap/rate/rp-trigger</trigger>
       <clipto><min>-1.0</min><max>1.0</max></clipto>
       <output>ap/rate/roll-out</output>
@@ -499,7 +620,7 @@
       <kp>ap/param/atc_rat_pit_p</kp>
       <ki type="rect">ap/param/atc_rat_pit_i</ki>
       <kd>-ap/param/atc_rat_pit_d</kd>
-      <pvdot>accelerations/qdot-rad_sec2</pvdot>
+      <pvdot>ap/rate/qdot-rel</pvdot>
       <trigger>ap/rate/rp-trigger</trigger>
       <clipto><min>-1.0</min><max>1.0</max></clipto>
       <output>ap/rate/pitch-out</output>
