@@ -30,6 +30,8 @@ from vehicle import Quadrotor  # noqa: E402
 from vehicle.airframe.steptest import StepLog, fly_step, step_metrics  # noqa: E402
 
 PERIOD = 0.05  # s, the env's control period
+# The ArduCopter firmware's recorded step (benchmarks/reference, arducopter_fidelity.py).
+FIRMWARE_RISE_90, FIRMWARE_OVERSHOOT = 1.24, 0.002
 STEPS = [("forward 2 m/s", (2.0, 0.0), 0.0), ("sideways 2 m/s", (0.0, 2.0), 0.0),
          ("heading frame, yaw 30 deg", (2.0, 0.0), math.radians(30.0))]
 
@@ -145,8 +147,8 @@ def plot(logs: list[tuple[str, StepLog]], path: Path) -> None:
         axes[1, 1].plot(track[:, 1], track[:, 0], color=color)
     axes[0, 0].axhline(2.0, color="k", lw=0.6)
     axes[0, 0].axhline(1.8, color="k", lw=0.6, ls=":")
-    axes[0, 0].axhline(2.0 * 1.15, color="r", lw=0.6, ls=":")
-    axes[0, 0].axvline(1.0, color="k", lw=0.6, ls=":")
+    axes[0, 0].axhline(2.0 * (1 + FIRMWARE_OVERSHOOT + 0.02), color="r", lw=0.6, ls=":")
+    axes[0, 0].axvspan(0.9 * FIRMWARE_RISE_90, 1.1 * FIRMWARE_RISE_90, color="0.9")
     axes[0, 0].set_ylabel("speed along target (m/s)")
     axes[0, 0].legend(loc="lower right", fontsize=8)
     axes[0, 1].axhspan(-5, 5, color="0.9")
@@ -158,13 +160,13 @@ def plot(logs: list[tuple[str, StepLog]], path: Path) -> None:
     axes[1, 1].set_aspect("equal")
     axes[1, 1].set_xlabel("east (m)")
     axes[1, 1].set_ylabel("north (m)")
-    axes[1, 1].set_title("ground track, 3 s", fontsize=9)
+    axes[1, 1].set_title(f"ground track, {logs[0][1].t[-1]:g} s", fontsize=9)
     axes[1, 1].legend(loc="lower right", fontsize=8)
     axes[1, 0].set_xlabel("time after the step (s)")
     axes[0, 1].set_xlabel("time after the step (s)")
-    fig.suptitle("quad450 in JSBSim, ArduCopter-style controller: 0 -> 2 m/s velocity steps at "
-                 "1.5 m (the three speed curves overlap)\ndotted: 90 % by 1 s and 15 % "
-                 "overshoot; grey band: +-5 cm", fontsize=10)
+    fig.suptitle("quad450 in JSBSim, ArduCopter's GUIDED velocity path: 0 -> 2 m/s steps at "
+                 "1.5 m (the three speed curves overlap)\ngrey: the firmware's 90 % time "
+                 "+-10 %; red: its overshoot + 2 points; grey band: +-5 cm", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

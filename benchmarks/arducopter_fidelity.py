@@ -61,11 +61,11 @@ def plot(reference: Recording, responses: dict, path: Path) -> Path:
     for i, (ax, axis) in enumerate(zip(axes, ("north (vx)", "east (vy)"), strict=True)):
         ax.step(reference.t, reference.setpoint[:, i], where="post", color="0.6", lw=1,
                 label="setpoint (20 Hz)")
-        ax.plot(reference.t, reference.velocity[:, i], color="k", lw=1.6,
+        ax.plot(reference.t, reference.velocity[:, i], color="k", lw=3.0, alpha=0.45,
                 label="ArduCopter 4.8 firmware (SITL)")
         for (name, r), color in zip(responses.items(), ("tab:blue", "tab:orange", "tab:green"),
                                     strict=False):
-            ax.plot(r.t, r.velocity[:, i], color=color, lw=1.0, label=f"bee-sitl {name}")
+            ax.plot(r.t, r.velocity[:, i], color=color, lw=1.1, label=f"bee-sitl {name}")
         ax.axvline(POLICY_LIKE_FROM, color="0.8", ls=":")
         ax.set_ylabel(f"velocity {axis} [m/s]")
         ax.grid(alpha=0.3)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 from pathlib import Path
 
 from bee_sitl.learning.checkpoint import (
@@ -52,9 +53,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", default="runs/paper", help="a `bee-sitl train` --out folder")
-    ap.add_argument("--episodes", type=int, default=8, help="validation episodes per tunnel")
+    ap.add_argument("--episodes", type=int, default=16, help="validation episodes per tunnel")
     ap.add_argument("--threshold", type=float, default=0.95)
-    ap.add_argument("--max", type=int, default=8, help="candidates per agent")
+    ap.add_argument("--max", type=int, default=12, help="candidates per agent")
     ap.add_argument("--out", default=str(PACKAGE_AGENTS))
     args = ap.parse_args()
     run, out = Path(args.run), Path(args.out)
@@ -79,7 +80,7 @@ def main() -> None:
             "rule": __doc__.split("\n\n")[2].replace("\n", " ").strip(),
             "epoch": best, "validation_success": {str(e): v[0] for e, v in scores.items()},
             "validation_episodes_per_tunnel": args.episodes,
-            "command": f"python scripts/ship_agents.py --run {args.run}"}
+            "command": "python scripts/ship_agents.py " + " ".join(sys.argv[1:])}
         meta.pop("git_commit", None)
         write_meta(dst, **{k: v for k, v in meta.items() if k not in ("package", "version")})
         print(f"{folder.name}: shipped epoch {best} (validation success "
@@ -88,9 +89,11 @@ def main() -> None:
     (out / "README.md").write_text(
         "# Shipped agents\n\nFour independently seeded PPO agents trained with the paper's "
         f"settings on the `{first['env'].get('airframe', 'quad450-unshaped')}` airframe by\n\n"
-        "    " + first["command"] + "\n\nand picked by validation with `python "
-        f"scripts/ship_agents.py --run {args.run}` (see that script for the rule). Each `.json` "
-        "holds the env options (camera, task, airframe), seed, training command and selection; "
+        "    " + first["command"] + "\n\nand picked by validation with\n\n    python "
+        "scripts/ship_agents.py " + " ".join(sys.argv[1:]) + "\n\n(see that script for the "
+        "rule). Each `.json` "
+        "holds the env options (camera, task, airframe), seed, training command and selection "
+        "(with the selection's own command); "
         "the `.zip` files carry no optimizer state.\n")
 
 

@@ -113,8 +113,7 @@ def _progress(progress: bool | AgentProgress, n_agents: int,
             for a in range(n_agents)]
 
     def report(a: int, done: int, total: int) -> None:
-        bars[a].n = done
-        bars[a].refresh()
+        bars[a].update(done - bars[a].n)  # update, not refresh: a log gets few lines
 
     return bars, report
 

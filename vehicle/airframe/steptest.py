@@ -36,12 +36,14 @@ class StepMetrics:
 
 
 def fly_step(quad: Quadrotor, velocity: tuple[float, float], height: float = 1.5,
-             frame: str = "heading", yaw: float = 0.0, duration: float = 3.0,
+             frame: str = "heading", yaw: float = 0.0, duration: float = 4.0,
              settle: float = 1.0, sample: float | None = None) -> StepLog:
     """Hover at ``height`` with ``yaw`` for ``settle`` s, then step to ``velocity``.
 
-    Samples every ``sample`` s (default: the control period) from the step on, the way the
-    Gymnasium env will read the vehicle.
+    The default 4 s after the step is the window of the firmware's recorded step
+    (benchmarks/reference: 2-6 s), so the overshoot compares with its own. Samples every
+    ``sample`` s (default: the control period) from the step on, the way the Gymnasium env
+    reads the vehicle.
     """
     sample = quad.control_period if sample is None else sample
     quad.reset(position=(0.0, 0.0, -height), yaw=yaw)
