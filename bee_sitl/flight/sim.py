@@ -29,7 +29,8 @@ import numpy as np
 import tunnels
 from bee_sitl.camera import CameraConfig
 from bee_sitl.config import option
-from bee_sitl.frames import DEFAULT_ENDPOINT, FlowFrame, encode_json, key, zenoh_config
+from bee_sitl.flight.publisher import FramePublisher
+from bee_sitl.frames import DEFAULT_ENDPOINT
 from bee_sitl.progress import interactive
 from bee_sitl.scene import Scene
 from vehicle import DEFAULT_AIRFRAME
@@ -71,7 +72,6 @@ class SimConfig:
 
 class Sim:
     def __init__(self, opt: SimConfig) -> None:
-        import zenoh
 
         self.opt = opt
         self.scene = Scene(tunnels.load(opt.tunnel), opt.camera, airframe=opt.airframe)
@@ -84,22 +84,13 @@ class Sim:
         air = opt.start == "air"
         self.autopilot.reset(position=p if air else (p[0], p[1], 0.0), velocity=(0.0, 0.0, 0.0),
                              yaw=0.0, on_ground=not air)
-        self.session = zenoh.open(zenoh_config(listen=list(opt.listen)))
-        self.flow_pub = self.session.declare_publisher(
-            key(opt.vehicle, "flow"), congestion_control=zenoh.CongestionControl.BLOCK,
-            reliability=zenoh.Reliability.RELIABLE)
-        self.state_pub = self.session.declare_publisher(
-            key(opt.vehicle, "state"), congestion_control=zenoh.CongestionControl.BLOCK,
-            reliability=zenoh.Reliability.RELIABLE)
-        self.lockstep = Lockstep(self.autopilot, resend=self._resend)
-        self.seq = -1
-        self.frame: tuple[bytes, bytes] | None = None
+        self.out = FramePublisher(opt.vehicle, opt.listen)
+        self.lockstep = Lockstep(self.autopilot, resend=self.out.resend)
         self.crashed: str | None = None
         self.min_clearance = math.inf
         self.stopping = False
         # measurements for benchmarks/sitl.py: frame -> applied setpoint latency (speedup
         # mode), and sim vs wall time while following setpoints (the episode)
-        self.published_at = 0.0
         self.latencies: list[float] = []
         self.follow_sim = 0.0
         self.follow_wall = 0.0
@@ -107,16 +98,10 @@ class Sim:
     # ---- one control period ----------------------------------------------------------------
     def publish(self) -> None:
         s = self.quad.state
-        self.seq += 1
-        obs = self.scene.render().obs
-        self.frame = FlowFrame(self.seq, s.t, s.position, s.velocity, s.euler, obs).encode()
-        self.flow_pub.put(self.frame[0], attachment=self.frame[1])
-        self.published_at = time.monotonic()
-        self.state_pub.put(encode_json({
-            "seq": self.seq, "t": s.t, "tunnel": self.world.name,
-            "position": s.position.tolist(),
-            "velocity": s.velocity.tolist(), "euler": s.euler.tolist(), "armed": s.armed,
-            "mode": self.autopilot.mode, "phase": s.phase, "crashed": self.crashed}))
+        self.out.publish(s.t, s.position, s.velocity, s.euler, self.scene.render().obs,
+                         {"tunnel": self.world.name, "armed": s.armed,
+                          "mode": self.autopilot.mode, "phase": s.phase,
+                          "crashed": self.crashed})
 
     def check_collision(self) -> None:
         s = self.quad.state
@@ -126,11 +111,6 @@ class Sim:
         if self.crashed is None and touched is not None:
             self.crashed = touched
             self.autopilot.report_crash(touched)
-
-    def _resend(self) -> None:
-        """Lockstep's re-send of the frame nobody answered yet (same sequence number)."""
-        if self.frame is not None:
-            self.flow_pub.put(self.frame[0], attachment=self.frame[1])
 
     def run(self, progress: bool = True) -> int:
         dt = self.quad.control_period
@@ -158,7 +138,7 @@ class Sim:
                     self.autopilot.wait(min(ahead, dt))
                     self.autopilot.poll()
                     if self.lockstep.setpoints > seen:  # applied now: it answers the last frame
-                        self.latencies.append(time.monotonic() - self.published_at)
+                        self.latencies.append(time.monotonic() - self.out.published_at)
                     continue
             following = self.autopilot.following_setpoints
             self.autopilot.step(dt)
@@ -176,9 +156,7 @@ class Sim:
         return 0
 
     def close(self) -> None:
-        for pub in (self.flow_pub, self.state_pub):
-            pub.undeclare()
-        self.session.close()
+        self.out.close()
         self.autopilot.close()
 
 
@@ -198,7 +176,7 @@ def run(opt: SimConfig) -> int:
         sim.close()
         if opt.stats:
             Path(opt.stats).write_text(json.dumps({
-                "frames": sim.seq + 1, "latency_s": sim.latencies,
+                "frames": sim.out.seq + 1, "latency_s": sim.latencies,
                 "following_sim_s": sim.follow_sim, "following_wall_s": sim.follow_wall,
                 "min_clearance": sim.min_clearance, "crashed": sim.crashed}))
         if progress:

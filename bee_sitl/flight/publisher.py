@@ -1,0 +1,55 @@
+"""What a world process puts on Zenoh: one vehicle's numbered flow frames and state.
+
+Shared by every source of a vehicle's pose (our autopilot's airframe, ArduPilot driving the
+airframe, a real vehicle's telemetry), so ``fly`` and the recorder see the same stream
+whichever produced it. Frames go reliable with congestion control BLOCK: a slow recorder
+slows the sim rather than losing frames (docs/frames.md).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from bee_sitl.frames import FlowFrame, encode_json, key, zenoh_config
+
+
+class FramePublisher:
+    """Publishes ``bee/<vehicle>/flow`` and ``bee/<vehicle>/state``, numbering the frames."""
+
+    def __init__(self, vehicle: str, listen: Sequence[str]) -> None:
+        import zenoh
+
+        self.session = zenoh.open(zenoh_config(listen=list(listen)))
+        reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
+                    "reliability": zenoh.Reliability.RELIABLE}
+        self._flow = self.session.declare_publisher(key(vehicle, "flow"), **reliable)
+        self._state = self.session.declare_publisher(key(vehicle, "state"), **reliable)
+        self.seq = -1
+        self.frame: tuple[bytes, bytes] | None = None  # the last frame, as sent
+        self.published_at = 0.0  # wall time of the last frame (latency measurements)
+
+    def publish(self, t: float, position: np.ndarray, velocity: np.ndarray, euler: np.ndarray,
+                obs: np.ndarray, state: dict[str, Any]) -> None:
+        """The next frame and the state beside it (``state`` adds its fields to the pose)."""
+        self.seq += 1
+        self.frame = FlowFrame(self.seq, t, position, velocity, euler, obs).encode()
+        self._flow.put(self.frame[0], attachment=self.frame[1])
+        self.published_at = time.monotonic()
+        self._state.put(encode_json({
+            "seq": self.seq, "t": t, "position": np.asarray(position).tolist(),
+            "velocity": np.asarray(velocity).tolist(), "euler": np.asarray(euler).tolist(),
+            **state}))
+
+    def resend(self) -> None:
+        """The last frame again, same sequence number (readers drop repeats)."""
+        if self.frame is not None:
+            self._flow.put(self.frame[0], attachment=self.frame[1])
+
+    def close(self) -> None:
+        for pub in (self._flow, self._state):
+            pub.undeclare()
+        self.session.close()
