@@ -42,6 +42,18 @@ def _default(f: dataclasses.Field) -> Any:
     return None
 
 
+def _one_line(parse: Callable[[str], Any]) -> Callable[[str], Any]:
+    """A field's own parser, its ValueError message shown by argparse as the one-line error."""
+    def typed(text: str) -> Any:
+        try:
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    typed.__name__ = getattr(parse, "__name__", "value")
+    return typed
+
+
 def _show(value: Any) -> str:
     if isinstance(value, tuple | list):
         return ", ".join(str(v) for v in value) or "none"
@@ -69,8 +81,8 @@ def add_options(parser: argparse.ArgumentParser | Any, cls: type,
             if default:
                 flag = meta["flag"] or "--no-" + f.name.replace("_", "-")
         else:
-            parse = meta["parse"] or (type(default) if isinstance(default, int | float) and
-                                      not isinstance(default, bool) else str)
+            parse = _one_line(meta["parse"]) if meta["parse"] else (
+                type(default) if isinstance(default, int | float) else str)
             kw["type"] = parse
             if meta["choices"]:
                 kw["choices"] = meta["choices"]

@@ -47,7 +47,12 @@ class Scene:
 
     def contact(self) -> tuple[float, str | None]:
         """The clearance now, and what the rotor disks touch (``tunnels.hit_name``) or None."""
-        d, code = self.clearance()
+        return self.contact_at(self.quad.state.position)
+
+    def contact_at(self, position: np.ndarray) -> tuple[float, str | None]:
+        """The same rule for a vehicle of this airframe at ``position`` (a pose that comes from
+        elsewhere, e.g. a real vehicle's telemetry)."""
+        d, code = tunnels.nearest(self.tunnel, position, floor=False)
         return d, (tunnels.hit_name(self.tunnel, code) if d < self.quad.radius else None)
 
     def collision(self) -> str | None:

@@ -244,6 +244,10 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
         key(cfg.vehicle, "flow"),
         lambda s: frames.put(FlowFrame.decode(s.payload.to_bytes(),
                                               s.attachment.to_bytes() if s.attachment else b"")))
+    # the world's own verdict: a virtual obstacle (--pose-from) is a crash no autopilot reports
+    world_crash: list[str] = []
+    state_sub = session.declare_subscriber(
+        key(cfg.vehicle, "state"), lambda s: _note_crash(s.payload.to_bytes(), world_crash))
     cmd_pub = session.declare_publisher(key(cfg.vehicle, "command"))
     gaps = GapCounter()
     result = FlightResult(outcome="aborted")
@@ -254,7 +258,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
         t0: float | None = None
         while True:
             link.pump()
-            if link.crashed:
+            if link.crashed or world_crash:
                 result.outcome = Outcome.CRASH
                 break
             if not link.alive(cfg.link_timeout):
@@ -306,10 +310,21 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
         if redraw:
             print(file=sys.stderr)
         sub.undeclare()
+        state_sub.undeclare()
         cmd_pub.undeclare()
         session.close()
         link.close()
     return result
+
+
+def _note_crash(payload: bytes, crashes: list[str]) -> None:
+    """Remember a state message's crash (what it says it hit); ignore what is not one."""
+    try:
+        what = json.loads(payload).get("crashed")
+    except (ValueError, AttributeError):
+        return
+    if what and not crashes:
+        crashes.append(str(what))
 
 
 def run(cfg: FlyConfig) -> int:

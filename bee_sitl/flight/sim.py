@@ -20,54 +20,20 @@ import math
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import tunnels
-from bee_sitl.camera import CameraConfig
-from bee_sitl.config import option
+from bee_sitl.flight.config import SimConfig
 from bee_sitl.flight.publisher import FramePublisher
-from bee_sitl.frames import DEFAULT_ENDPOINT
 from bee_sitl.progress import interactive
 from bee_sitl.scene import Scene
-from vehicle import DEFAULT_AIRFRAME
-from vehicle.autopilot import DEFAULT_URL, Autopilot
+from vehicle.autopilot import Autopilot
 from vehicle.autopilot.lockstep import Lockstep
 
 FREE_RUN_SPEEDUP = 10.0  # lockstep outside setpoint following (take-off, landing, idle)
-
-
-@dataclass
-class SimConfig:
-    """``bee-sitl sim``: the world process; every default here is the command's default."""
-
-    tunnel: str = field(default="basic", metadata=option("tunnel name, index or path"))
-    mavlink: str = field(default=DEFAULT_URL, metadata=option(
-        "where the autopilot listens (pymavlink connection string)"))
-    lockstep: bool = field(default=False, metadata=option(
-        "advance only when the setpoint answering the last frame arrived"))
-    speedup: float = field(default=1.0, metadata=option("real time x N", positive=True))
-    vehicle: str = field(default="1", metadata=option("Zenoh keys bee/<vehicle>/..."))
-    listen: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
-        "Zenoh endpoint to listen on (repeatable)", flag="--zenoh-listen", repeat=True))
-    start: str = field(default="ground", metadata=option(
-        "on the floor disarmed, or hovering at the spawn in GUIDED", choices=("ground", "air")))
-    spawn: str = field(default="test", metadata=option("spawn regions",
-                                                       choices=("test", "train")))
-    seed: int = field(default=0, metadata=option("draws the spawn point"))
-    camera: CameraConfig = field(default_factory=CameraConfig)  # CLI: --size, --log-magnitude
-    airframe: str = field(default=DEFAULT_AIRFRAME, metadata=option(
-        "the airframe's parameter set: a name (quad450, quad450-unshaped) or a .parm path"))
-    duration: float = field(default=math.inf, metadata=option(
-        "simulated seconds, then exit (default: until stopped)"))
-    signing_key: str | None = field(default=None, metadata=option(
-        "MAVLink 2 signing passphrase; unsigned packets are then refused"))
-    stats: str | None = field(default=None, metadata=option(
-        "write timing measurements (JSON) here on exit"))
-    quiet: bool = field(default=False, metadata=option("no progress line"))
 
 
 class Sim:
@@ -78,7 +44,8 @@ class Sim:
         self.world = self.scene.tunnel
         self.quad = self.scene.quad
         # a passphrase: the autopilot's link derives the key (vehicle.autopilot.link)
-        self.autopilot = Autopilot(self.quad, url=opt.mavlink, signing_key=opt.signing_key)
+        self.autopilot = Autopilot(self.quad, url=opt.mavlink, signing_key=opt.signing_key,
+                                   home=opt.home)
         p = self.world.sample_spawn(np.random.default_rng(opt.seed), opt.spawn)
         # airborne: GUIDED and armed, as the env's episodes start; ground: STABILIZE, disarmed
         air = opt.start == "air"
@@ -161,7 +128,19 @@ class Sim:
 
 
 def run(opt: SimConfig) -> int:
-    """The sim process: run until stopped or opt.duration; the timing stats on exit."""
+    """The sim process: run until stopped or opt.duration; the timing stats on exit.
+
+    With ``--pose-from`` or ``--physics-for ardupilot`` another world loop runs instead (the
+    pose comes from a real vehicle, or ArduPilot drives the airframe); same frames on Zenoh.
+    """
+    if opt.pose_from:
+        from bee_sitl.flight.pose_from import run as run_pose_from
+
+        return run_pose_from(opt)
+    if opt.physics_for == "ardupilot":
+        from bee_sitl.flight.ardupilot import run as run_ardupilot
+
+        return run_ardupilot(opt)
     sim = Sim(opt)
     progress = not opt.quiet and interactive()  # a log gets no carriage-return lines
 

@@ -12,13 +12,16 @@ changes at most once per control period and needs Python anyway:
   in the heading or NED frame and a height into FCS commands;
 * the ArduCopter-like flight phases (landed, takeoff, flying, landing), the land detector,
   auto-disarm and the crash check, run by :meth:`FlightController.tick` every control period;
-* writing parameters, converted to SI, into the FCS properties.
+* writing parameters, converted to SI, into the FCS properties;
+* external motors (:meth:`FlightController.set_external`): ESC commands from outside (ArduPilot's
+  SITL) drive the rotors directly, and the supervisor stands aside until released.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -75,6 +78,17 @@ class FlightController:
         self._omega = [n(f"rotor/m{i}/omega-rad_sec") for i in range(1, 5)]
         self._states = {s: n(f"ap/state/{s}") for s in ("i-vn", "i-ve", "i-accz", "acc-scale")}
         self._shaped_vel = (n("ap/shape/vn"), n("ap/shape/ve"))  # the shaping's desired velocity
+        # what a release re-initialises (as ArduCopter's mode entry): desired position error
+        # and acceleration of the shaping, the velocity error filters
+        self._shaping = [n(f"ap/{name}") for name in (
+            "shape/perr-n", "shape/perr-e", "shape/an", "shape/ae",
+            "pid/ef-n", "pid/ef-e", "pid/df-n", "pid/df-e")]
+        self._vel_ne = (n("velocities/v-north-fps").get_double_value,
+                        n("velocities/v-east-fps").get_double_value)
+        self._ext_enable = n("ap/ext/enable")
+        self._ext_motors = tuple(n(f"ap/ext/m{i}") for i in range(1, 5))
+        self._ext_cmd = tuple(m.set_double_value for m in self._ext_motors)
+        self.external = False  # motors driven by set_external, supervisor idle
         self._reset_values: list[tuple[object, float]] = []
         self.phase = Phase.LANDED
         self.restore()
@@ -138,7 +152,14 @@ class FlightController:
             (self._states["acc-scale"], 1.0),
             # the shaping starts where the vehicle is: flying at its velocity, not from rest
             (self._shaped_vel[0], vn), (self._shaped_vel[1], ve),
+            (self._ext_enable, 0.0), *((m, 0.0) for m in self._ext_motors),
         ]
+        self.external = False
+
+    def _hover_trim(self) -> float:
+        """The vertical integrator that makes the throttle exactly hover the vehicle."""
+        hover = (self.hover_omega() / self._omega_max()) ** 2
+        return hover - to_si("MOT_THST_HOVER", self.params["MOT_THST_HOVER"])
 
     def restore(self) -> None:
         """Write parameters and the chosen reset values into the FCS (after JSBSim's reset).
@@ -153,8 +174,7 @@ class FlightController:
         omega, i_accz = 0.0, 0.0
         if self.phase is Phase.FLYING:
             omega = self.hover_omega()
-            hover = (omega / self._omega_max()) ** 2
-            i_accz = hover - to_si("MOT_THST_HOVER", self.params["MOT_THST_HOVER"])
+            i_accz = self._hover_trim()
         self._states["i-accz"].set_double_value(i_accz)
         for node in self._omega:
             node.set_double_value(omega)
@@ -259,9 +279,62 @@ class FlightController:
         self._timer = 0.0
         return True
 
+    # --- external motors ------------------------------------------------------------------
+    def set_external(self, commands: Sequence[float]) -> None:
+        """Drive the four ESCs directly (ArduCopter order, each in [0, 1]); supervisor off.
+
+        The FCS then outputs these commands whatever ``ap/armed`` and ``ap/landed`` say, and
+        :meth:`tick` does nothing, until :meth:`release_external`. Raises ValueError (and
+        changes nothing) unless ``commands`` is four finite numbers in [0, 1].
+        """
+        try:
+            if len(commands) != 4:
+                raise ValueError
+            c1, c2, c3, c4 = (float(c) for c in commands)
+        except (TypeError, ValueError):
+            c1 = c2 = c3 = c4 = math.nan
+        if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
+            raise ValueError("motor commands must be four numbers in [0, 1] (ArduCopter order: "
+                             f"front-right, back-left, front-left, back-right), got {commands!r}")
+        w1, w2, w3, w4 = self._ext_cmd
+        w1(c1)
+        w2(c2)
+        w3(c3)
+        w4(c4)
+        if not self.external:
+            self._ext_enable.set_double_value(1.0)
+            self.external = True
+
+    def release_external(self) -> None:
+        """Give the motors back to the flight controller, which carries on where it was.
+
+        Its phase, armed state and targets are the ones held before; its position and
+        velocity loops start afresh from the vehicle's current velocity (integrators
+        cleared, the vertical one at the hover trim), as ArduCopter's do on a mode change.
+        """
+        if not self.external:
+            return
+        self._ext_enable.set_double_value(0.0)
+        self.external = False
+        self._timer = self._crash_timer = 0.0
+        for node in self._shaping:
+            node.set_double_value(0.0)
+        self._states["i-vn"].set_double_value(0.0)
+        self._states["i-ve"].set_double_value(0.0)
+        self._states["acc-scale"].set_double_value(1.0)
+        self._states["i-accz"].set_double_value(
+            self._hover_trim() if self.armed and self.phase is not Phase.LANDED else 0.0)
+        for node, read in zip(self._shaped_vel, self._vel_ne, strict=True):
+            node.set_double_value(read() * FT)
+
     # --- supervisor -----------------------------------------------------------------------
     def tick(self) -> None:
-        """Run once per control period: phase transitions, land detector, disarm, crash check."""
+        """Run once per control period: phase transitions, land detector, disarm, crash check.
+
+        Does nothing while the motors are external (:meth:`set_external`).
+        """
+        if self.external:
+            return
         p = self.params
         if self.phase is Phase.TAKEOFF:
             if self._fdm.height() >= self.height_target - p["BEE_TKOFF_TOL"]:

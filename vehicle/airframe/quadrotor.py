@@ -10,6 +10,7 @@ random: the same calls give bit-identical trajectories.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +28,9 @@ class State:
     Arrays are read-only. ``position`` is the CG; ``acceleration`` is the CG's acceleration
     in NED (specific force rotated to NED plus gravity), ``quaternion`` is (w, x, y, z) of
     the body-to-world rotation, ``motor_commands`` are the ESC commands in [0, 1] in
-    ArduCopter order (front-right, back-left, front-left, back-right).
+    ArduCopter order (front-right, back-left, front-left, back-right). ``specific_force`` is
+    what an accelerometer at the CG measures, body FRD, m/s^2: the non-gravitational force
+    over the mass, about (0, 0, -9.81) hovering level or resting on the floor, 0 in free fall.
     """
 
     t: float
@@ -43,6 +46,7 @@ class State:
     on_ground: bool
     armed: bool
     phase: Phase
+    specific_force: np.ndarray
 
 
 class Quadrotor:
@@ -206,6 +210,31 @@ class Quadrotor:
         """Held height target, m above the floor (the MAVLink autopilot adopts it on reset)."""
         return self._ctl.height_target
 
+    # --- external motors (ArduPilot's SITL) -----------------------------------------------
+    def set_motor_commands(self, commands: Sequence[float]) -> None:
+        """Drive the four ESCs directly: commands in [0, 1], ArduCopter order (1 front-right,
+        2 back-left, 3 front-left, 4 back-right); thrust is ``c * T_max`` in steady state.
+
+        Turns external mode on: the flight controller's outputs, its armed and landed logic
+        and the Python supervisor stand aside (physics and ground contacts still run) until
+        :meth:`release_motors` or :meth:`reset`. The commands hold until the next call.
+        NaN, out-of-range values or a length other than 4 raise ValueError.
+        """
+        self._ctl.set_external(commands)
+
+    def release_motors(self) -> None:
+        """Give the motors back to the flight controller (external mode off).
+
+        It resumes its phase, armed state and held targets: flying, it recovers a hover at
+        its height target; disarmed, the motors stop.
+        """
+        self._ctl.release_external()
+
+    @property
+    def external_motors(self) -> bool:
+        """True while :meth:`set_motor_commands` drives the motors."""
+        return self._ctl.external
+
     # --- state ----------------------------------------------------------------------------
     @property
     def t(self) -> float:
@@ -245,6 +274,7 @@ class Quadrotor:
             p, q, r,
             r11, r12, r13, r21, r22, r23, r31, r32, r33,
             *[read() for read in self._rotor_readers],
+            fx, fy, fz,
         ])
         buf.flags.writeable = False
         return State(
@@ -252,7 +282,7 @@ class Quadrotor:
             euler=buf[9:12], quaternion=buf[12:16], body_rates=buf[16:19],
             R_world_from_body=buf[19:28].reshape(3, 3), motor_commands=buf[28:32],
             rotor_speeds=buf[32:36], on_ground=self._fdm.on_ground(), armed=self._ctl.armed,
-            phase=self._ctl.phase,
+            phase=self._ctl.phase, specific_force=buf[36:39],
         )
 
     def get_property(self, name: str) -> float:

@@ -24,6 +24,8 @@
     ap/cmd/height-m     height of the CG above the floor, m (positive up)
     ap/cmd/climb-mps    climb-rate target, m/s (positive up)
     ap/cmd/yaw-rad      yaw (heading) target, rad
+    ap/ext/enable       1: the motors follow ap/ext/m1..m4 (ESC commands in [0, 1], ArduCopter
+                        order), not the mixer; written by Quadrotor.set_motor_commands
   Gains and limits ap/param/* are SI versions of the ArduPilot-named parameters in
   vehicle/params/quad450.parm (the defaults below are the same values; a test checks it).
   Self-integrating states ap/state/* are plain properties, so a reset can set them.
@@ -39,6 +41,12 @@
   <property value="1.5"> ap/cmd/height-m </property>
   <property value="0.0"> ap/cmd/climb-mps </property>
   <property value="0.0"> ap/cmd/yaw-rad </property>
+  <!-- external motors (ArduPilot SITL): ESC commands in [0, 1] that bypass the controller -->
+  <property value="0"> ap/ext/enable </property>
+  <property value="0.0"> ap/ext/m1 </property>
+  <property value="0.0"> ap/ext/m2 </property>
+  <property value="0.0"> ap/ext/m3 </property>
+  <property value="0.0"> ap/ext/m4 </property>
 
   <!-- parameters (SI); names follow the ArduPilot parameter each comes from -->
   <property value="2.0"> ap/param/psc_velxy_p </property>     <!-- 1/s -->
@@ -565,7 +573,7 @@
          (the position controller runs every 3rd step) and an error derivative would kick at each
          step; ArduCopter avoids the same kick with its D-term filter and input shaping. -->
     <!-- rate-PID integrator triggers (JSBSim pid: < 0 resets, > 0 freezes): reset while
-         disarmed or on the ground; frozen while the mixer cannot deliver the axis (ArduCopter's
+         disarmed, on the ground or external; frozen while the mixer cannot deliver the axis (ArduCopter's
          motor limit flags), read from the mixer's previous step -->
     <fcs_function name="ap/rate/rp-trigger">
       <function>
@@ -573,6 +581,7 @@
           <or>
             <property>ap/landed</property>
             <lt><property>ap/armed</property><value> 0.5 </value></lt>
+            <property>ap/ext/enable</property>
           </or>
           <value> -1.0 </value>
           <gt>
@@ -588,6 +597,7 @@
           <or>
             <property>ap/landed</property>
             <lt><property>ap/armed</property><value> 0.5 </value></lt>
+            <property>ap/ext/enable</property>
           </or>
           <value> -1.0 </value>
           <lt>
@@ -705,20 +715,26 @@
       </function>
     </fcs_function>
 
-    <!-- motor outputs: 0 disarmed, MOT_SPIN_ARM armed on the ground, else the mix clipped
-         to [MOT_SPIN_MIN, 1] -->
+    <!-- motor outputs: with ap/ext/enable, the external ESC command ap/ext/m<i> clipped to
+         [0, 1] (ArduPilot's SITL driving the airframe; armed and landed do not apply);
+         otherwise 0 disarmed, MOT_SPIN_ARM armed on the ground, else the mix clipped to
+         [MOT_SPIN_MIN, 1] -->
     <fcs_function name="ap/mix/m1">
       <function>
         <ifthen>
-          <lt><property>ap/armed</property><value> 0.5 </value></lt>
-          <value> 0.0 </value>
+          <property>ap/ext/enable</property>
+          <max><value> 0.0 </value><min><value> 1.0 </value><property>ap/ext/m1</property></min></max>
           <ifthen>
-            <property>ap/landed</property>
-            <property>ap/param/mot_spin_arm</property>
-            <max>
-              <property>ap/param/mot_spin_min</property>
-              <min><value> 1.0 </value><sum><property>ap/mix/thr</property><property>ap/mix/rp-a</property><property>ap/mix/yaw-lim</property></sum></min>
-            </max>
+            <lt><property>ap/armed</property><value> 0.5 </value></lt>
+            <value> 0.0 </value>
+            <ifthen>
+              <property>ap/landed</property>
+              <property>ap/param/mot_spin_arm</property>
+              <max>
+                <property>ap/param/mot_spin_min</property>
+                <min><value> 1.0 </value><sum><property>ap/mix/thr</property><property>ap/mix/rp-a</property><property>ap/mix/yaw-lim</property></sum></min>
+              </max>
+            </ifthen>
           </ifthen>
         </ifthen>
       </function>
@@ -727,15 +743,19 @@
     <fcs_function name="ap/mix/m2">
       <function>
         <ifthen>
-          <lt><property>ap/armed</property><value> 0.5 </value></lt>
-          <value> 0.0 </value>
+          <property>ap/ext/enable</property>
+          <max><value> 0.0 </value><min><value> 1.0 </value><property>ap/ext/m2</property></min></max>
           <ifthen>
-            <property>ap/landed</property>
-            <property>ap/param/mot_spin_arm</property>
-            <max>
-              <property>ap/param/mot_spin_min</property>
-              <min><value> 1.0 </value><sum><difference><property>ap/mix/thr</property><property>ap/mix/rp-a</property></difference><property>ap/mix/yaw-lim</property></sum></min>
-            </max>
+            <lt><property>ap/armed</property><value> 0.5 </value></lt>
+            <value> 0.0 </value>
+            <ifthen>
+              <property>ap/landed</property>
+              <property>ap/param/mot_spin_arm</property>
+              <max>
+                <property>ap/param/mot_spin_min</property>
+                <min><value> 1.0 </value><sum><difference><property>ap/mix/thr</property><property>ap/mix/rp-a</property></difference><property>ap/mix/yaw-lim</property></sum></min>
+              </max>
+            </ifthen>
           </ifthen>
         </ifthen>
       </function>
@@ -744,15 +764,19 @@
     <fcs_function name="ap/mix/m3">
       <function>
         <ifthen>
-          <lt><property>ap/armed</property><value> 0.5 </value></lt>
-          <value> 0.0 </value>
+          <property>ap/ext/enable</property>
+          <max><value> 0.0 </value><min><value> 1.0 </value><property>ap/ext/m3</property></min></max>
           <ifthen>
-            <property>ap/landed</property>
-            <property>ap/param/mot_spin_arm</property>
-            <max>
-              <property>ap/param/mot_spin_min</property>
-              <min><value> 1.0 </value><difference><sum><property>ap/mix/thr</property><property>ap/mix/rp-b</property></sum><property>ap/mix/yaw-lim</property></difference></min>
-            </max>
+            <lt><property>ap/armed</property><value> 0.5 </value></lt>
+            <value> 0.0 </value>
+            <ifthen>
+              <property>ap/landed</property>
+              <property>ap/param/mot_spin_arm</property>
+              <max>
+                <property>ap/param/mot_spin_min</property>
+                <min><value> 1.0 </value><difference><sum><property>ap/mix/thr</property><property>ap/mix/rp-b</property></sum><property>ap/mix/yaw-lim</property></difference></min>
+              </max>
+            </ifthen>
           </ifthen>
         </ifthen>
       </function>
@@ -761,15 +785,19 @@
     <fcs_function name="ap/mix/m4">
       <function>
         <ifthen>
-          <lt><property>ap/armed</property><value> 0.5 </value></lt>
-          <value> 0.0 </value>
+          <property>ap/ext/enable</property>
+          <max><value> 0.0 </value><min><value> 1.0 </value><property>ap/ext/m4</property></min></max>
           <ifthen>
-            <property>ap/landed</property>
-            <property>ap/param/mot_spin_arm</property>
-            <max>
-              <property>ap/param/mot_spin_min</property>
-              <min><value> 1.0 </value><difference><difference><property>ap/mix/thr</property><property>ap/mix/rp-b</property></difference><property>ap/mix/yaw-lim</property></difference></min>
-            </max>
+            <lt><property>ap/armed</property><value> 0.5 </value></lt>
+            <value> 0.0 </value>
+            <ifthen>
+              <property>ap/landed</property>
+              <property>ap/param/mot_spin_arm</property>
+              <max>
+                <property>ap/param/mot_spin_min</property>
+                <min><value> 1.0 </value><difference><difference><property>ap/mix/thr</property><property>ap/mix/rp-b</property></difference><property>ap/mix/yaw-lim</property></difference></min>
+              </max>
+            </ifthen>
           </ifthen>
         </ifthen>
       </function>
