@@ -93,6 +93,28 @@ def test_right_motors_up_left_motors_down_rolls_left() -> None:
     assert abs(q) < 0.05 * abs(p) and abs(r) < 0.05 * abs(p)
 
 
+def test_front_motors_up_pitches_the_nose_up() -> None:
+    """Motors 1 (front-right) and 3 (front-left) +0.05, 2 and 4 (back) -0.05: 0.208 N m about
+    y, / Iyy 0.00884 = 23.5 rad/s^2, nose up = positive q (FRD); after 0.1 s through the lag:
+    23.5 x 0.0711 = 1.67 rad/s."""
+    with physics(SimConfig(tunnel="basic", start="air", quiet=True)) as (_, ap):
+        replies = ap.fly([1425, 1325, 1425, 1325], 40)
+    p, q, r = replies[-1]["gyro"]
+    assert q == pytest.approx(1.67, rel=0.15)
+    assert abs(p) < 0.05 * q and abs(r) < 0.05 * q
+
+
+def test_ccw_motors_up_yaws_the_nose_right() -> None:
+    """Motors 1 and 2 (CCW) +0.05, 3 and 4 (CW) -0.05: rotor torque kQ/kT = 0.0133 m per N,
+    4 x 0.327 N x 0.0133 m = 0.0174 N m about body z (down), / Izz 0.01591 = 1.09 rad/s^2,
+    nose right = positive r; after 0.1 s through the lag: 1.09 x 0.0711 = 0.078 rad/s."""
+    with physics(SimConfig(tunnel="basic", start="air", quiet=True)) as (_, ap):
+        replies = ap.fly([1425, 1425, 1325, 1325], 40)
+    p, q, r = replies[-1]["gyro"]
+    assert r == pytest.approx(0.078, rel=0.15)
+    assert abs(p) < 0.05 * r and abs(q) < 0.05 * r
+
+
 def test_timestamps_advance_one_frame_per_packet_and_repeats_do_not_advance() -> None:
     with physics() as (phys, ap):
         replies = ap.fly(IDLE, 50)
