@@ -13,3 +13,44 @@ def test_a_reported_crash_is_kept_and_the_rest_ignored() -> None:
     _note_crash(b'{"seq": 9, "crashed": "column 0", "source": "pose-from"}', crashes)
     _note_crash(b'{"seq": 10, "crashed": "port wall"}', crashes)
     assert crashes == ["column 0"]  # the first one is what the flight ended on
+
+
+class _Autopilot:
+    """Answers COMMAND_LONG arming as a real ArduCopter does before its EKF is ready."""
+
+    def __init__(self, refusals: int) -> None:
+        self.refusals = refusals
+        self.asked = 0
+
+    def command(self, cmd: int, *params: float, wait: float = 5.0) -> int:
+        self.asked += 1
+        return 4 if self.asked <= self.refusals else 0  # MAV_RESULT_FAILED, then ACCEPTED
+
+
+def _link(refusals: int):
+    from pymavlink import mavutil
+
+    from bee_sitl.flight.onboard import Link
+
+    link = object.__new__(Link)  # no socket: only the arming logic is under test
+    ap = _Autopilot(refusals)
+    link.mavutil, link.command, link.pump = mavutil, ap.command, lambda: None
+    link.statustext = ["Arm: Need Position Estimate"]
+    return link, ap
+
+
+def test_arming_is_retried_while_the_autopilot_refuses(capsys) -> None:
+    link, ap = _link(refusals=3)
+    link.arm(patience=5.0, retry=0.01)
+    assert ap.asked == 4  # three refusals, then accepted
+    assert capsys.readouterr().err.count("retrying") == 1  # said once, not per try
+
+
+def test_arming_refused_for_too_long_ends_with_the_autopilots_reason() -> None:
+    import pytest
+
+    from bee_sitl.flight.onboard import FlyError
+
+    link, _ = _link(refusals=10**6)
+    with pytest.raises(FlyError, match=r"refused .* for 0\.05 s; the autopilot said: Arm: Need"):
+        link.arm(patience=0.05, retry=0.01)

@@ -37,6 +37,7 @@ from vehicle.autopilot.link import signing_key
 VELOCITY_ONLY = 0x0DC7  # ignore position, acceleration, yaw and yaw rate (ArduPilot docs)
 GUIDED = int(Mode.GUIDED)  # ArduCopter's custom mode number
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_CONNECT, EXIT_LINK = 0, 1, 2, 3, 4
+ARM_PATIENCE_S = 90.0  # s a refused arming is retried: a real EKF needs its position first
 
 
 @dataclass
@@ -186,9 +187,7 @@ class Link:
                            "signing, give --signing-key", EXIT_CONNECT)
         self.wait_for(lambda: self.mode == GUIDED, 10.0, "GUIDED mode")
         if not self.armed:
-            result = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            if result not in (mavlink.MAV_RESULT_ACCEPTED, None):
-                raise FlyError(f"arming refused (MAV_RESULT {result})", EXIT_FAILED)
+            self.arm()
             self.wait_for(lambda: self.armed, 10.0, "arming")
         ext = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
         self.wait_for(lambda: self.landed_state != 0, 5.0, "EXTENDED_SYS_STATE", refresh=ext)
@@ -199,6 +198,30 @@ class Link:
             self.landed_state = 0
             self.wait_for(lambda: self.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR,
                           60.0, f"takeoff to {height:g} m", refresh=ext)
+
+    def arm(self, patience: float = ARM_PATIENCE_S, retry: float = 1.0) -> None:
+        """Arm, retrying while the autopilot refuses for up to ``patience`` s.
+
+        A real ArduCopter refuses until its EKF has a position (about 40 s after boot in
+        ArduPilot's SITL: "Arm: Need Position Estimate"); our simulated one arms at once.
+        """
+        mavlink = self.mavutil.mavlink
+        deadline = time.monotonic() + patience
+        said = False
+        while True:
+            result = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            if result in (mavlink.MAV_RESULT_ACCEPTED, None):
+                return
+            self.pump()
+            if time.monotonic() + retry > deadline:
+                why = f"; the autopilot said: {self.statustext[-1]}" if self.statustext else ""
+                raise FlyError(f"arming refused (MAV_RESULT {result}) for {patience:g} s{why}",
+                               EXIT_FAILED)
+            if not said:
+                print(f"fly: arming refused (MAV_RESULT {result}); retrying for up to "
+                      f"{patience:g} s", file=sys.stderr, flush=True)
+                said = True
+            time.sleep(retry)
 
     def velocity(self, vx: float, vy: float, t: float) -> None:
         self.conn.mav.set_position_target_local_ned_send(
