@@ -81,38 +81,26 @@ def test_hover_pwm_holds_the_height_from_an_airborne_start() -> None:
     np.testing.assert_allclose(replies[-1]["accel_body"], [0.0, 0.0, -9.81], atol=0.05)
 
 
-def test_right_motors_up_left_motors_down_rolls_left() -> None:
-    """Motors 1 (front-right) and 4 (back-right) +0.05, 2 (back-left) and 3 (front-left)
-    -0.05: 4 x 0.05 x 6.537 N x 0.159 m = 0.208 N m about x, / Ixx 0.00759 = 27.4 rad/s^2,
-    right side up = roll left = negative p (FRD). Through the 30 ms lag, after 0.1 s:
-    p = -27.4 x (0.1 - 0.03 (1 - e^(-0.1/0.03))) = -1.95 rad/s; pitch and yaw cancel."""
+# Each pair +0.05 above hover, the other pair -0.05 (PWM 1375 +- 50), after 0.1 s through the
+# 30 ms motor lag (0.1 - 0.03 (1 - e^(-0.1/0.03)) = 0.0711 s of full moment):
+# - 1 and 4 (right side): 4 x 0.05 x 6.537 N x 0.159 m = 0.208 N m about x, / Ixx 0.00759 =
+#   27.4 rad/s^2, right side up = roll left: p = -27.4 x 0.0711 = -1.95 rad/s;
+# - 1 and 3 (front): 0.208 N m about y, / Iyy 0.00884 = 23.5 rad/s^2, nose up: q = +1.67;
+# - 1 and 2 (CCW): rotor torque kQ/kT = 0.0133 m per N, 4 x 0.327 N x 0.0133 m = 0.0174 N m
+#   about body z (down), / Izz 0.01591 = 1.09 rad/s^2, nose right: r = +0.078.
+# The two other axes stay still (< 5 % of it).
+@pytest.mark.parametrize("pwm, axis, rate", [
+    ([1425, 1325, 1325, 1425], 0, -1.95),
+    ([1425, 1325, 1425, 1325], 1, 1.67),
+    ([1425, 1425, 1325, 1325], 2, 0.078),
+], ids=["right pair rolls left", "front pair pitches up", "ccw pair yaws right"])
+def test_each_motor_pair_turns_the_body_as_arducopter_numbers_them(pwm: list[int], axis: int,
+                                                                   rate: float) -> None:
     with physics(SimConfig(tunnel="basic", start="air", quiet=True)) as (_, ap):
-        replies = ap.fly([1425, 1325, 1325, 1425], 40)
-    p, q, r = replies[-1]["gyro"]
-    assert p == pytest.approx(-1.95, rel=0.15)
-    assert abs(q) < 0.05 * abs(p) and abs(r) < 0.05 * abs(p)
-
-
-def test_front_motors_up_pitches_the_nose_up() -> None:
-    """Motors 1 (front-right) and 3 (front-left) +0.05, 2 and 4 (back) -0.05: 0.208 N m about
-    y, / Iyy 0.00884 = 23.5 rad/s^2, nose up = positive q (FRD); after 0.1 s through the lag:
-    23.5 x 0.0711 = 1.67 rad/s."""
-    with physics(SimConfig(tunnel="basic", start="air", quiet=True)) as (_, ap):
-        replies = ap.fly([1425, 1325, 1425, 1325], 40)
-    p, q, r = replies[-1]["gyro"]
-    assert q == pytest.approx(1.67, rel=0.15)
-    assert abs(p) < 0.05 * q and abs(r) < 0.05 * q
-
-
-def test_ccw_motors_up_yaws_the_nose_right() -> None:
-    """Motors 1 and 2 (CCW) +0.05, 3 and 4 (CW) -0.05: rotor torque kQ/kT = 0.0133 m per N,
-    4 x 0.327 N x 0.0133 m = 0.0174 N m about body z (down), / Izz 0.01591 = 1.09 rad/s^2,
-    nose right = positive r; after 0.1 s through the lag: 1.09 x 0.0711 = 0.078 rad/s."""
-    with physics(SimConfig(tunnel="basic", start="air", quiet=True)) as (_, ap):
-        replies = ap.fly([1425, 1425, 1325, 1325], 40)
-    p, q, r = replies[-1]["gyro"]
-    assert r == pytest.approx(0.078, rel=0.15)
-    assert abs(p) < 0.05 * r and abs(q) < 0.05 * r
+        replies = ap.fly(pwm, 40)
+    gyro = replies[-1]["gyro"]
+    assert gyro[axis] == pytest.approx(rate, rel=0.15)
+    assert all(abs(g) < 0.05 * abs(rate) for i, g in enumerate(gyro) if i != axis)
 
 
 def test_timestamps_advance_one_frame_per_packet_and_repeats_do_not_advance() -> None:
