@@ -118,3 +118,16 @@ def build(cls: type[T], args: argparse.Namespace, **extra: Any) -> T:
         values[f.name] = value
     values.update(extra)
     return cls(**values)
+
+
+def parse_numbers(text: str, count: int, flag: str, meaning: str) -> tuple[float, ...]:
+    """'1,2,3' -> (1.0, 2.0, 3.0): ``count`` finite numbers; one clear line on anything else,
+    naming the option and what it expects."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise ValueError(
+            f"{flag} {text!r}: expected {meaning} ({count} numbers, comma-separated)")
+    return values

@@ -40,14 +40,13 @@ def physics(opt: SimConfig | None = None, publish: bool = False
     """The physics serving in a thread and a stand-in talking to it; both closed after."""
     phys = JsonPhysics(opt or SimConfig(tunnel="basic", quiet=True), json_port=0,
                        publish=publish)
-    done = threading.Event()
-    thread = threading.Thread(target=phys.serve, args=(done.is_set,), daemon=True)
+    thread = threading.Thread(target=phys.serve, daemon=True)
     thread.start()
     ap = ArduPilotStandIn(phys.port)
     try:
         yield phys, ap
     finally:
-        done.set()
+        phys.stopping = True
         thread.join(timeout=5)
         ap.close()
         phys.close()

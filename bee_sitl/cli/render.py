@@ -10,20 +10,8 @@ import numpy as np
 
 import tunnels
 from bee_sitl.camera import CameraConfig, FlowCamera, Frame, yaw_matrix
-from bee_sitl.config import option
+from bee_sitl.config import option, parse_numbers
 from tunnels import Tunnel
-
-
-def parse_numbers(text: str, count: int, flag: str, meaning: str) -> np.ndarray:
-    """'1,2,3' -> array; one clear line on anything else."""
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) != count or not all(math.isfinite(v) for v in values):
-        raise ValueError(
-            f"{flag} {text!r}: expected {meaning} ({count} numbers, comma-separated)")
-    return np.array(values)
 
 
 def render_frame(tunnel: Tunnel, camera: FlowCamera, pose: np.ndarray,
@@ -78,8 +66,9 @@ class RenderConfig:
 def run(cfg: RenderConfig) -> str:
     """Render, write the .npz (and the picture); returns the line to print."""
     t = tunnels.load(cfg.tunnel)
-    p = parse_numbers(cfg.pose, 4, "--pose", "X,Y,Z,YAW in metres (NED, z down) and degrees")
-    v = parse_numbers(cfg.velocity, 3, "--velocity", "VX,VY,VZ in m/s (NED)")
+    p = np.array(parse_numbers(cfg.pose, 4, "--pose",
+                               "X,Y,Z,YAW in metres (NED, z down) and degrees"))
+    v = np.array(parse_numbers(cfg.velocity, 3, "--velocity", "VX,VY,VZ in m/s (NED)"))
     cam = FlowCamera(cfg.camera)
     frame = render_frame(t, cam, p, v)
     paths = [write_npz(cfg.out, frame, cam, p, v, t)]

@@ -20,17 +20,15 @@ import signal
 import socket
 import struct
 import sys
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 import tunnels
-from bee_sitl.flight.config import SimConfig
+from bee_sitl.flight.config import DEFAULT_JSON_PORT, SimConfig
 from bee_sitl.flight.publisher import FramePublisher
 from bee_sitl.scene import Scene
 
-DEFAULT_JSON_PORT = 9002  # where ArduPilot's JSON backend sends (SIM_JSON's control port)
 FRAME_RATE_HZ = 400  # our physics rate = ArduPilot's SIM_RATE_HZ (ardupilot-quad450.parm)
 # servo packets, little-endian (x86/ARM): magic, frame_rate, frame_count, pwm[16 | 32]
 SERVO_16 = struct.Struct("<HHI16H")  # 40 bytes, magic 18458
@@ -180,10 +178,10 @@ class JsonPhysics:
         return ("\n" + json.dumps(msg, separators=(",", ":"), allow_nan=False)
                 + "\n").encode("ascii")
 
-    def serve(self, stop: Callable[[], bool], duration: float = math.inf) -> int:
-        """Answer packets until ``stop()`` or ``duration`` s of sim time; lockstep: the clock
+    def serve(self, duration: float = math.inf) -> int:
+        """Answer packets until ``stopping`` or ``duration`` s of sim time; lockstep: the clock
         only moves when a packet comes."""
-        while not stop() and not self.stopping and self.steps / self.rate < duration:
+        while not self.stopping and self.steps / self.rate < duration:
             ready, _, _ = select.select([self.sock], [], [], POLL_S)
             if not ready:
                 continue
@@ -215,7 +213,7 @@ def run(opt: SimConfig) -> int:
               "start ArduPilot with --model JSON:127.0.0.1 (docs/ardupilot.md)",
               file=sys.stderr, flush=True)
     try:
-        return phys.serve(lambda: phys.stopping, opt.duration)
+        return phys.serve(opt.duration)
     finally:
         phys.close()
         if not opt.quiet:

@@ -11,19 +11,18 @@ import math
 from dataclasses import dataclass, field
 
 from bee_sitl.camera import CameraConfig
-from bee_sitl.config import option
+from bee_sitl.config import option, parse_numbers
 from bee_sitl.frames import DEFAULT_ENDPOINT
 from vehicle import DEFAULT_AIRFRAME
 from vehicle.autopilot import DEFAULT_HOME, DEFAULT_URL
 
+DEFAULT_JSON_PORT = 9002  # where ArduPilot's JSON backend sends (SIM_JSON's control port)
+
 
 def parse_home(text: str) -> tuple[float, float, float]:
     """'-35.36,149.17,584' -> (lat, lon, alt); one clear line on anything else."""
-    try:
-        lat, lon, alt = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"--home {text!r}: expected LAT,LON,ALT in degrees and metres") from None
-    if not (abs(lat) <= 90 and abs(lon) <= 180 and math.isfinite(alt)):
+    lat, lon, alt = parse_numbers(text, 3, "--home", "LAT,LON,ALT in degrees and metres")
+    if not (abs(lat) <= 90 and abs(lon) <= 180):
         raise ValueError(f"--home {text!r}: latitude must be within 90 deg, longitude 180 deg")
     return lat, lon, alt
 
@@ -64,7 +63,7 @@ class SimConfig:
         "whose autopilot flies the airframe: bee-sitl (our simulated ArduCopter, on --mavlink) "
         "or ardupilot (ArduPilot SITL through its JSON interface; our controller off)",
         choices=("bee-sitl", "ardupilot")))
-    json_port: int = field(default=9002, metadata=option(
+    json_port: int = field(default=DEFAULT_JSON_PORT, metadata=option(
         "with --physics-for ardupilot: the UDP port ArduPilot's JSON model sends to",
         minimum=1))
     pose_from: str | None = field(default=None, metadata=option(

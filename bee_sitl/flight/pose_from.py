@@ -37,6 +37,7 @@ import numpy as np
 
 import tunnels
 from bee_sitl.camera import yaw_matrix
+from bee_sitl.config import parse_numbers
 from bee_sitl.flight.config import SimConfig
 from bee_sitl.flight.publisher import FramePublisher
 from bee_sitl.progress import interactive
@@ -69,17 +70,6 @@ def euler_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
     ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
     return yaw_matrix(yaw) @ ry @ rx
-
-
-def parse_spawn_at(text: str) -> tuple[float, float]:
-    """``"X,Y"`` in metres; ValueError saying what was expected."""
-    try:
-        x, y = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"--spawn-at {text!r}: expected X,Y in metres, e.g. -3.5,0") from None
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise ValueError(f"--spawn-at {text!r}: X and Y must be finite")
-    return x, y
 
 
 @dataclass(frozen=True)
@@ -288,7 +278,8 @@ def build(opt: SimConfig, link_timeout: float = LINK_TIMEOUT_S) -> PoseFrom:
     scene = Scene(tunnels.load(opt.tunnel), opt.camera, airframe=opt.airframe)
     spawn_at = opt.spawn_at
     if spawn_at:
-        spawn: Sequence[float] = parse_spawn_at(spawn_at)
+        spawn: Sequence[float] = parse_numbers(spawn_at, 2, "--spawn-at",
+                                               "X,Y in metres, e.g. -3.5,0")
     else:
         spawn = scene.tunnel.sample_spawn(np.random.default_rng(opt.seed), opt.spawn)[:2]
     return PoseFrom(opt.pose_from, scene, spawn, opt.vehicle, opt.listen, link_timeout)
