@@ -111,9 +111,14 @@ COMMANDS: dict[str, Command] = {
                    camera=True, exclusive=("lockstep", "speedup")),
     "fly": Command("onboard process: Zenoh flow frames -> policy -> MAVLink",
                    "bee_sitl.flight.onboard:FlyConfig", _module_run("bee_sitl.flight.onboard")),
+    "sitl": Command("one closed-loop flight: sim + fly as processes (scripts/sitl.py)",
+                    "bee_sitl.flight.launch:LaunchConfig", _module_run("bee_sitl.flight.launch"),
+                    exclusive=("lockstep", "speedup")),
     "record": Command("record Zenoh flow frames, state and commands to MCAP",
                       "bee_sitl.recording.writer:RecordConfig",
                       _module_run("bee_sitl.recording.writer")),
+    "view": Command("serve Zenoh flow frames, state and commands live to Foxglove (WebSocket)",
+                    "bee_sitl.recording.live:ViewConfig", _module_run("bee_sitl.recording.live")),
     "analyse": Command("SHAP attention of each agent on a recorded flight",
                        "bee_sitl.attention.analyse:AnalyseConfig", _analyse),
 }
@@ -121,7 +126,7 @@ COMMANDS: dict[str, Command] = {
 
 def _parser(command: str | None) -> argparse.ArgumentParser:
     """The parser, with the options of ``command`` only: building one subcommand's options
-    imports its job's module, and a child process should not pay for the other seven."""
+    imports its job's module, and a child process should not pay for the others."""
     p = argparse.ArgumentParser(prog="bee-sitl", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
     for name, cmd in COMMANDS.items():

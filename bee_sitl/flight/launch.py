@@ -1,4 +1,4 @@
-"""`scripts/sitl.py`: the closed loop as separate processes talking real protocols.
+"""`bee-sitl sitl` / `scripts/sitl.py`: the closed loop as separate processes on real protocols.
 
 Starts ``bee-sitl sim`` (world, airframe, autopilot, camera) and ``bee-sitl fly`` (the onboard
 policy process) as children on free loopback ports, shows the flight's progress, prints the
@@ -56,7 +56,7 @@ class Children:
 
 @dataclass
 class LaunchConfig:
-    """``scripts/sitl.py``: one closed-loop flight; every default here is the script's."""
+    """``bee-sitl sitl`` and ``scripts/sitl.py``: one flight; every default here is theirs."""
 
     policy: str | None = field(default=None, metadata=option(
         "checkpoint .zip (default: a shipped agent)"))
@@ -86,18 +86,26 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import tunnels
+    """``scripts/sitl.py``: the same job as ``bee-sitl sitl``, errors in one line."""
     from bee_sitl.config import build
-    from bee_sitl.learning.checkpoint import default_policy, env_kwargs, read_meta
 
+    args = build(LaunchConfig, parser().parse_args(argv))
     try:
-        args = build(LaunchConfig, parser().parse_args(argv))
-        world = tunnels.load(args.tunnel)
-        policy = args.policy or str(default_policy())
-        meta = read_meta(policy)
+        return run(args, "sitl.py")
     except (ValueError, OSError) as exc:
         print(f"sitl.py: error: {exc}", file=sys.stderr)
         return 2
+
+
+def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
+    """One closed-loop flight (``bee-sitl sitl`` and ``scripts/sitl.py``); bad input raises
+    ValueError before any child starts, the flight's own failures are its exit status."""
+    import tunnels
+    from bee_sitl.learning.checkpoint import default_policy, env_kwargs, read_meta
+
+    world = tunnels.load(args.tunnel)
+    policy = args.policy or str(default_policy())
+    meta = read_meta(policy)
 
     cam = meta["env"]["camera"]
     mav, zen = free_port(), free_port()
@@ -131,11 +139,11 @@ def main(argv: list[str] | None = None) -> int:
         deadline = time.monotonic() + args.timeout
         while fly.poll() is None:
             if sim.poll() is not None:
-                print(f"sitl.py: error: the sim exited (status {sim.returncode}) mid-flight",
+                print(f"{prog}: error: the sim exited (status {sim.returncode}) mid-flight",
                       file=sys.stderr)
                 break
             if time.monotonic() > deadline:
-                print(f"sitl.py: error: no outcome after {args.timeout:g} s; stopping",
+                print(f"{prog}: error: no outcome after {args.timeout:g} s; stopping",
                       file=sys.stderr)
                 break
             time.sleep(0.1)
@@ -147,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             res = json.loads(result_file.read_text())
             report(world, res, Path(args.out), args)
     except KeyboardInterrupt:
-        print("sitl.py: interrupted; stopping the sim and the onboard process", file=sys.stderr)
+        print(f"{prog}: interrupted; stopping the sim and the onboard process", file=sys.stderr)
         code = 130
     finally:
         children.stop()
@@ -165,7 +173,7 @@ def report(world: Any, res: dict[str, Any], out: Path, args: LaunchConfig) -> No
           f"{clearance:.2f} m  frames {res['frames']} ({res['lost_frames']} lost)")
     if len(traj):
         fig = plots.trajectories_figure(world, [(traj, res["outcome"])],
-                                        f"sitl.py on {world.name}: "
+                                        f"closed loop on {world.name}: "
                                         f"{res['outcome']} in {res['time']:.1f} s")
         path = plots.save(fig, out / f"sitl_{world.name}.png")
         print(f"wrote {path}")

@@ -23,6 +23,13 @@ M = mavlink
 MESSAGES = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"})
 
 
+def entries(quad: Quadrotor) -> list[tuple[str, float, int]]:
+    """Every parameter as (name, value, MAV_PARAM_TYPE), in index order: the one listing the
+    PARAM_* protocol and MAVLink FTP's ``@PARAM/param.pck`` both serve."""
+    values = quad.params
+    return [(name, values[name], M.MAV_PARAM_TYPE_REAL32) for name in sorted(values)]
+
+
 def _value(quad: Quadrotor, name: str, names: list[str]) -> mavlink.MAVLink_message:
     return M.MAVLink_param_value_message(name.encode("ascii"), quad.params[name],
                                          M.MAV_PARAM_TYPE_REAL32, len(names), names.index(name))
