@@ -32,7 +32,9 @@ def record_flight(path: Path, steps: int, size: tuple[int, int] = (80, 60)) -> P
         s = env.quad.state
         payload, att = FlowFrame(k, s.t, s.position, s.velocity, s.euler, obs).encode()
         rec.write("bee/1/flow", payload, att)
-        rec.write("bee/1/state", encode_json({"seq": k, "t": s.t, "tunnel": "basic"}), None)
+        rec.write("bee/1/state", encode_json({
+            "seq": k, "t": s.t, "tunnel": "basic", "position": s.position.tolist(),
+            "velocity": s.velocity.tolist(), "euler": s.euler.tolist()}), None)
         a = act(obs[None])[0]
         rec.write("bee/1/command", encode_json({"seq": k, "t": s.t, "action": a.tolist()}),
                   None)

@@ -51,7 +51,9 @@ class Publisher:
         for f in fs:
             payload, att = f.encode()
             self.flow.put(payload, attachment=att)
-            self.state.put(encode_json({"seq": f.seq, "t": f.t, "tunnel": "basic"}))
+            self.state.put(encode_json({
+                "seq": f.seq, "t": f.t, "tunnel": "basic", "position": f.position.tolist(),
+                "velocity": f.velocity.tolist(), "euler": f.euler.tolist()}))
 
     def close(self) -> None:
         self.flow.undeclare()
@@ -125,7 +127,8 @@ def test_a_killed_recorder_leaves_a_readable_file(tmp_path: Path) -> None:
         pub.close()
     r = read(out)
     assert r.cut is not None and "recorder killed" in r.cut
-    # everything but the open chunk (256 KiB: at most 5 frames) is there, and exact
+    # everything but the open chunk (256 KiB: at most 2 frames with their images) is there,
+    # and exact
     assert 195 <= len(r.frames) <= 200
     for f in r.frames:
         np.testing.assert_array_equal(f.obs, sent[f.seq].obs)

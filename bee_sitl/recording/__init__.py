@@ -1,1 +1,2 @@
-"""Recording: Zenoh frames, states and commands to MCAP (``writer``) and back (``reader``)."""
+"""Recording and watching: Zenoh frames, states and commands as Foxglove channels (``foxglove``),
+to MCAP (``writer``) and back (``reader``), or live over Foxglove's WebSocket (``live``)."""

@@ -1,10 +1,12 @@
-"""`bee-sitl record`: every Zenoh flow frame, state and command into an MCAP file.
+"""`bee-sitl record`: every Zenoh flow frame, state and command into an MCAP file that
+Foxglove (and Lichtblick) open as it is.
 
-MCAP is what ROS 2 and Foxglove record to; docs/recording.md gives the schemas, so a reader with
-only the ``mcap`` package and numpy gets the arrays back. Chunks are small (about four flow
-frames) and flushed to the OS as soon as they are written, so a killed recorder loses at most
-the open chunk and leaves a file whose complete chunks read back. Sequence gaps are counted
-and reported; repeats of a frame (lockstep re-sends) are recorded once.
+MCAP is what ROS 2 and Foxglove record to; every channel is one Foxglove decodes (protobuf or
+JSON with a complete schema; ``foxglove.Converter`` makes them, the live view serves the same),
+and docs/recording.md lists them. Chunks are small (about two flow frames) and flushed to the
+OS as soon as they are written, so a killed recorder loses at most the open chunk and leaves a
+file whose complete chunks read back. Sequence gaps are counted and reported; repeats of a
+frame (lockstep re-sends) are recorded once.
 """
 
 from __future__ import annotations
@@ -19,32 +21,21 @@ from pathlib import Path
 from typing import Any
 
 from bee_sitl.config import option
-from bee_sitl.frames import DEFAULT_ENDPOINT, FLOW_HEADER, GapCounter, zenoh_config
+from bee_sitl.frames import DEFAULT_ENDPOINT, GapCounter, zenoh_config
 from bee_sitl.progress import interactive
+from bee_sitl.recording.schemas import Schema
 
-FLOW_ENCODING = "bee-sitl-flow-v1"
-CHUNK_SIZE = 256 * 1024
-FLOW_SCHEMA = f"""bee-sitl flow frame, version 1.
-Message data = {FLOW_HEADER.size}-byte header + payload.
-Header, little-endian struct '{FLOW_HEADER.format}': magic b'BEEF', uint16 version, uint16 C,
-uint16 H, uint16 W, uint16 padding, 2 bytes padding, uint64 seq, float64 sim time [s],
-float64[3] position NED [m], float64[3] velocity NED [m/s], float64[3] roll pitch yaw [rad].
-Payload: float32 little-endian, C-order (C, H, W): |flow|/f [rad/s], udot/|flow|, vdot/|flow|.
-"""
-STATE_SCHEMA = {"type": "object", "title": "bee-sitl vehicle state", "properties": {
-    "seq": {"type": "integer"}, "t": {"type": "number"}, "tunnel": {"type": "string"},
-    "position": {"type": "array"}, "velocity": {"type": "array"}, "euler": {"type": "array"},
-    "armed": {"type": "boolean"}, "mode": {"type": "string"}, "phase": {"type": "string"}}}
-COMMAND_SCHEMA = {"type": "object", "title": "bee-sitl onboard command", "properties": {
-    "seq": {"type": "integer"}, "t": {"type": "number"}, "action": {"type": "array"},
-    "target": {"type": "array"}}}
+CHUNK_SIZE = 256 * 1024  # about two flow frames with their images: a kill loses little
+FORMAT = "bee-sitl-foxglove-2"  # the summary's "format"; v1 files have none (reader.py)
 
 
 class Recorder:
-    """Writes what a Zenoh subscriber receives; thread-safe, one writer."""
+    """Writes what a Zenoh subscriber receives, as Foxglove channels; thread-safe, one writer."""
 
-    def __init__(self, out: str | Path) -> None:
+    def __init__(self, out: str | Path, fov_deg: float | None = None) -> None:
         from mcap.writer import CompressionType, Writer
+
+        from bee_sitl.recording.foxglove import Converter
 
         self.path = Path(out)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -52,64 +43,53 @@ class Recorder:
         self._w = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=CompressionType.LZ4)
         self._w.start(profile="", library="bee-sitl")
         self._lock = threading.Lock()
-        self._schemas = {
-            "flow": self._w.register_schema("bee_sitl.FlowFrame", FLOW_ENCODING,
-                                            FLOW_SCHEMA.encode()),
-            "state": self._w.register_schema("bee_sitl.State", "jsonschema",
-                                             json.dumps(STATE_SCHEMA).encode()),
-            "command": self._w.register_schema("bee_sitl.Command", "jsonschema",
-                                               json.dumps(COMMAND_SCHEMA).encode()),
-        }
+        self.converter = Converter(fov_deg=fov_deg)
+        self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self.gaps: dict[str, GapCounter] = {}
-        self.counts: dict[str, int] = {}
-        self.repeats = 0
+        self.counts: dict[str, int] = {}  # Zenoh samples recorded, per key
+        self.written: dict[str, int] = {}  # MCAP messages, per topic
+        self.wall: tuple[int, int] | None = None  # wall clock (ns), first and last sample
         self.closed = False
 
-    def _channel(self, key: str) -> int:
-        if key not in self._channels:
-            kind = key.rsplit("/", 1)[-1]
-            if kind == "flow":
-                self._channels[key] = self._w.register_channel(key, FLOW_ENCODING,
-                                                               self._schemas["flow"])
-            elif kind in ("state", "command"):
-                self._channels[key] = self._w.register_channel(key, "json", self._schemas[kind])
-            else:
-                self._channels[key] = self._w.register_channel(key, "application/octet-stream",
-                                                               0)
-        return self._channels[key]
+    @property
+    def gaps(self) -> dict[str, GapCounter]:
+        return self.converter.gaps
+
+    @property
+    def repeats(self) -> int:
+        return self.converter.repeats
+
+    def _channel(self, topic: str, schema: Schema) -> int:
+        if topic not in self._channels:
+            if schema.name not in self._schemas:
+                self._schemas[schema.name] = self._w.register_schema(
+                    schema.name, schema.encoding, schema.data)
+            self._channels[topic] = self._w.register_channel(
+                topic, schema.message_encoding, self._schemas[schema.name])
+        return self._channels[topic]
 
     def write(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        """One Zenoh sample: its Foxglove messages, stamped with simulation time."""
         now = time.time_ns()
         with self._lock:
             if self.closed:
                 return
-            seq, sim_ns = 0, now
-            if key.endswith("/flow") and attachment and len(attachment) == FLOW_HEADER.size:
-                h = FLOW_HEADER.unpack(attachment)
-                seq, sim_ns = h[6], round(h[7] * 1e9)
-                gaps = self.gaps.setdefault(key, GapCounter())
-                if gaps.last is not None and seq <= gaps.last:
-                    self.repeats += 1
-                    return
-                gaps.see(seq)
-                data = attachment + payload
-            else:
-                data = payload
-                if key.endswith(("/state", "/command")):
-                    try:
-                        msg = json.loads(payload)
-                        seq, sim_ns = int(msg.get("seq", 0)), round(float(msg.get("t", 0)) * 1e9)
-                    except (ValueError, TypeError):
-                        pass
-            self._w.add_message(self._channel(key), log_time=now, data=data,
-                                publish_time=sim_ns, sequence=seq)
-            self._fh.flush()  # a finished chunk reaches the OS now, so a kill cannot lose it
-            self.counts[key] = self.counts.get(key, 0) + 1
+            messages = self.converter.convert(key, payload, attachment)
+            for m in messages:
+                self._w.add_message(self._channel(m.topic, m.schema), log_time=m.log_time,
+                                    data=m.data, publish_time=m.log_time, sequence=m.sequence)
+                self.written[m.topic] = self.written.get(m.topic, 0) + 1
+            if messages:
+                self._fh.flush()  # a finished chunk reaches the OS now, so a kill cannot lose it
+                self.counts[key] = self.counts.get(key, 0) + 1
+                self.wall = (self.wall[0] if self.wall else now, now)
 
     def summary(self) -> dict[str, Any]:
-        return {"messages": dict(self.counts), "repeats_dropped": self.repeats,
-                "lost": {k: g.lost for k, g in self.gaps.items()}}
+        c = self.converter
+        return {"format": FORMAT, "messages": dict(self.counts), "repeats_dropped": c.repeats,
+                "lost": {k: g.lost for k, g in c.gaps.items()}, "channels": dict(self.written),
+                "malformed": c.malformed, "ignored": dict(c.ignored),
+                "wall_time_ns": list(self.wall or ())}
 
     def close(self) -> dict[str, Any]:
         with self._lock:
@@ -166,4 +146,8 @@ def run(cfg: RecordConfig) -> int:
     print(f"{'' if quiet else chr(10)}record: {frames} frames, "
           f"{sum(s['messages'].values()) - frames} other messages, {lost} frames lost "
           f"(sequence gaps), {s['repeats_dropped']} repeats dropped -> {out}", file=sys.stderr)
+    if s["malformed"] or s["ignored"]:
+        print(f"record: not recorded: {s['malformed']} malformed messages, "
+              f"{sum(s['ignored'].values())} on other keys ({', '.join(s['ignored'])})",
+              file=sys.stderr)
     return 0 if lost == 0 else 1
