@@ -256,3 +256,56 @@ def test_signed_link_flies_and_an_unsigned_client_is_refused(tmp_path: Path, age
         assert res["frames"] > 100 and res["outcome"] in ("success", "crash")
     finally:
         stack.stop()
+
+
+def test_sitl_foxglove_serves_the_live_flight_and_ends_the_viewer(tmp_path: Path) -> None:
+    """`--foxglove PORT`: a Foxglove client connecting to the launched flight is advertised the
+    flight's channels and receives its frames; Ctrl-C ends the viewer with the rest."""
+    from websockets.sync.client import connect
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "sitl.py"
+    port = free_port()
+    p = subprocess.Popen([sys.executable, str(script), "--speedup", "1", "--tunnel", "empty",
+                          "--vehicle", "fx1", "--foxglove", str(port), "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    topics: set[str] = set()
+    frames = 0
+    try:
+        wait_for(lambda: subprocess.run(["pgrep", "-f", "bee_sitl.cli view .*--port "
+                                         f"{port}"], capture_output=True).returncode == 0,
+                 60, "view")
+        deadline = time.monotonic() + 90
+        while True:  # the server comes up after the view's imports
+            try:
+                ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                             open_timeout=5, max_size=None)
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "the viewer never listened"
+                time.sleep(0.5)
+        with ws:
+            ids: dict[int, str] = {}
+            while frames < 3:
+                assert time.monotonic() < deadline, f"advertised {sorted(topics)}"
+                msg = ws.recv(timeout=30)
+                if isinstance(msg, str):
+                    m = json.loads(msg)
+                    if m["op"] == "advertise":
+                        ids.update({c["id"]: c["topic"] for c in m["channels"]})
+                        topics = set(ids.values())
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                            {"id": cid, "channelId": cid} for cid in ids]}))
+                elif msg[0] == 1 and ids.get(int.from_bytes(msg[1:5], "little")) == \
+                        "bee/fx1/flow":
+                    frames += 1
+        p.send_signal(signal.SIGINT)
+        code = p.wait(30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert code == 130
+    assert {"bee/fx1/flow", "bee/fx1/flow/colour", "bee/fx1/tf", "bee/fx1/tunnel"} <= topics
+    left = subprocess.run(["pgrep", "-f", "bee_sitl.cli (sim|fly|view) .*fx1"],
+                          capture_output=True, text=True)
+    assert left.stdout.strip() == ""

@@ -70,6 +70,9 @@ class LaunchConfig:
     vehicle: str = field(default="1", metadata=option("Zenoh keys bee/<vehicle>/..."))
     record: str | None = field(default=None, metadata=option(
         "also record the flight (frames, state, commands) to this MCAP file"))
+    foxglove: int | None = field(default=None, metadata=option(
+        "also serve the flight live to Foxglove on ws://127.0.0.1:PORT (bee-sitl view)",
+        parse=int, minimum=1))
     out: str = field(default="figures", metadata=option("folder for the trajectory figure"))
     timeout: float = field(default=600.0, metadata=option("wall seconds before giving up",
                                                           positive=True))
@@ -132,6 +135,10 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
         if args.record:
             recorder = children.start([*py, "record", "--out", args.record, "--zenoh-connect",
                                        endpoint, "--key", f"bee/{args.vehicle}/**", "--quiet"])
+        if args.foxglove is not None:
+            children.start([*py, "view", "--zenoh-connect", endpoint, "--key",
+                            f"bee/{args.vehicle}/**", "--port", str(args.foxglove), "--quiet"])
+            print(f"{prog}: Foxglove: open ws://127.0.0.1:{args.foxglove}", file=sys.stderr)
         fly = children.start([*py, "fly", "--policy", policy, "--mavlink",
                               f"tcp:127.0.0.1:{mav}", "--tunnel", args.tunnel,
                               "--zenoh-connect", endpoint, "--vehicle", args.vehicle,
