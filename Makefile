@@ -5,7 +5,7 @@ PY      ?= python3
 VENV    ?= .venv
 BIN     := $(VENV)/bin
 TORCH   ?= torch==2.13.0
-MAVPROXY ?= MAVProxy==1.8.75
+MAVPROXY ?= MAVProxy==1.8.75 pyserial==3.5
 STAMP   := $(VENV)/.installed
 
 .PHONY: setup demo test test-fast lint bench clean
@@ -15,11 +15,11 @@ $(BIN)/python:
 	$(BIN)/pip install --quiet --upgrade pip
 
 # MAVProxy (ground-station tests) with --no-deps: run non-interactively it needs only
-# pymavlink of its requirements, and its GUI requirements would pull wxPython.
+# pymavlink and pyserial of its requirements, and its GUI ones would pull wxPython.
 $(STAMP): $(BIN)/python pyproject.toml Makefile
 	$(BIN)/pip install --quiet "$(TORCH)"
 	$(BIN)/pip install --quiet -e ".[test]"
-	$(BIN)/pip install --quiet --no-deps "$(MAVPROXY)"
+	$(BIN)/pip install --quiet --no-deps $(MAVPROXY)
 	touch $(STAMP)
 
 setup: $(STAMP)
