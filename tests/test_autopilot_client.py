@@ -55,6 +55,10 @@ def test_a_pymavlink_script_flies_it_like_arducopter(sim):
     try:
         master.wait_heartbeat(timeout=10)
         assert (master.target_system, master.flightmode) == (1, "STABILIZE")
+        # ArduCopter streams nothing but the HEARTBEAT until asked (SRn_ defaults 0): ask for
+        # every group at 10 Hz, as MAVProxy does on connect
+        master.mav.request_data_stream_send(master.target_system, master.target_component,
+                                            mavutil.mavlink.MAV_DATA_STREAM_ALL, 10, 1)
 
         master.set_mode("GUIDED")
         ack = master.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)

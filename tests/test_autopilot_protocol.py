@@ -17,7 +17,7 @@ import pytest
 from pymavlink import mavutil
 
 from vehicle import Quadrotor
-from vehicle.autopilot import DEFAULT_HOME, Autopilot
+from vehicle.autopilot import DEFAULT_HOME, Autopilot, params
 from vehicle.autopilot import telemetry as telem
 
 pytestmark = pytest.mark.timeout(60)
@@ -121,10 +121,29 @@ def port_of(ap: Autopilot, i: int = 0) -> int:
     return int(ap.urls[i].rsplit(":", 1)[1])
 
 
-def connect(ap: Autopilot, **kw) -> Session:
+def request_streams(s: Session) -> None:
+    """Ask for telemetry as a ground station does: ArduCopter streams nothing but the
+    HEARTBEAT until asked (SRn_ defaults 0), so every group at 10 Hz (MAVProxy's
+    REQUEST_DATA_STREAM ALL), EXTENDED_SYS_STATE at 1 Hz (as QGC asks) and
+    POSITION_TARGET_LOCAL_NED at 4 Hz (in no group in ArduCopter)."""
+    s.c.mav.request_data_stream_send(s.ap.system_id, 0, M.MAV_DATA_STREAM_ALL, 10, 1)
+    for msg_id, us in ((M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1_000_000),
+                       (M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 250_000)):
+        s.c.mav.command_long_send(s.ap.system_id, 0, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                  msg_id, us, 0, 0, 0, 0, 0)
+    deadline = time.monotonic() + 2.0  # answered by poll(): simulated time stands still
+    while sum(m.get_type() == "COMMAND_ACK" for m in s.log) < 2 and time.monotonic() < deadline:
+        s.ap.poll()
+        s.drain()
+    s.clear()
+
+
+def connect(ap: Autopilot, streams: bool = True, **kw) -> Session:
     client = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port_of(ap)}", source_system=255, **kw)
     s = Session(ap, client)
     assert s.heartbeat() is not None  # also switches the client to MAVLink 2
+    if streams:
+        request_streams(s)
     return s
 
 
@@ -548,9 +567,12 @@ def test_parameter_list_read_and_set_round_trip(session):
     s.c.mav.param_request_list_send(1, 0)
     s.run(0.1)
     values = {m.param_id: m for m in s.log if m.get_type() == "PARAM_VALUE"}
-    assert set(values) == set(quad.params)
-    assert {m.param_count for m in values.values()} == {len(quad.params)}
-    assert sorted(m.param_index for m in values.values()) == list(range(len(quad.params)))
+    # the airframe's parameters and, since the GCS parameters, the autopilot's own
+    # (vehicle/autopilot/autopilot.parm: SYSID_*, FRAME_*, SR0_*, BATT_*, ...) in one list
+    expected = set(quad.params) | set(params.SPECS)
+    assert set(values) == expected
+    assert {m.param_count for m in values.values()} == {len(expected)}
+    assert sorted(m.param_index for m in values.values()) == list(range(len(expected)))
     assert values["ATC_RAT_RLL_D"].param_value == pytest.approx(0.0036)
     assert values["GUID_TIMEOUT"].param_value == 3.0
     s.clear()

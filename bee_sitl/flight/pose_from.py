@@ -112,6 +112,7 @@ class PoseFrom:
         self.anchored = False  # fixed at the first armed sample
         self.armed = False
         self.attitude: Any = None  # the latest ATTITUDE
+        self.pending: Any = None  # a LOCAL_POSITION_NED waiting for its instant's ATTITUDE
         self.next_ms: int | None = None  # vehicle time of the next frame
         self.last_ms: int | None = None
         self.first_ms: int | None = None
@@ -190,13 +191,20 @@ class PoseFrom:
                     self.armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
             elif kind == "ATTITUDE":
                 self.attitude = msg
+                if self.pending is not None and msg.time_boot_ms >= self.pending.time_boot_ms:
+                    self.on_position(self.pending)
             elif kind == "COMMAND_ACK" and msg.command == m.MAV_CMD_DO_SET_MODE:
                 if msg.result != m.MAV_RESULT_ACCEPTED:
                     _say(f"mode change refused (MAV_RESULT {msg.result})")
                     if self.brake_ms is not None and not self.landing:
                         self.land("BRAKE refused")
             elif kind == "LOCAL_POSITION_NED":
-                self.on_position(msg)
+                if self.pending is not None:  # its ATTITUDE never came: the latest one
+                    self.on_position(self.pending)
+                if self.attitude is not None and self.attitude.time_boot_ms >= msg.time_boot_ms:
+                    self.on_position(msg)
+                else:  # ArduPilot may send the sample's ATTITUDE after it: wait for that
+                    self.pending = msg
                 if self.first_ms is not None and self.last_ms is not None \
                         and (self.last_ms - self.first_ms) / 1000.0 >= duration:
                     break
@@ -208,7 +216,11 @@ class PoseFrom:
         return EXIT_OK
 
     def on_position(self, msg: Any) -> None:
-        """One LOCAL_POSITION_NED: anchor, map, check the collision, maybe a frame."""
+        """One LOCAL_POSITION_NED: anchor, map, check the collision, maybe a frame.
+
+        Rendered with the ATTITUDE of the same instant where one came (the two are streamed
+        separately and in no fixed order), else with the latest."""
+        self.pending = None
         t_ms = int(msg.time_boot_ms)
         if self.last_ms is not None and t_ms < self.last_ms:  # the autopilot rebooted
             self.next_ms = None

@@ -142,17 +142,41 @@ def _msg_id(value: float) -> int:
     return int(value) if math.isfinite(value) else -1
 
 
+def _origin(report: telem.Report) -> mavlink.MAVLink_message:
+    """GPS_GLOBAL_ORIGIN: the EKF origin, which is home here (the NED frame's origin)."""
+    lat, lon, alt = report.home
+    return M.MAVLink_gps_global_origin_message(round(lat * 1e7), round(lon * 1e7),
+                                               round(alt * 1000.0), round(report.time * 1e6))
+
+
+def _send(peer: Peer, msg_id: int, report: telem.Report) -> None:
+    """One message now: from the telemetry, or GPS_GLOBAL_ORIGIN if the telemetry lacks it."""
+    if msg_id in telem.KNOWN_MESSAGES:
+        telem.send(peer, msg_id, report)
+    else:
+        peer.send(_origin(report))
+
+
 def _send_after_ack(call: Call, msg_id: int) -> int:
-    """Queue one telemetry message for after the ACK, built from the state at that moment."""
-    if msg_id not in telem.KNOWN_MESSAGES:
+    """Queue one message for after the ACK, built from the state at that moment."""
+    if msg_id not in telem.KNOWN_MESSAGES and msg_id != M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
         return M.MAV_RESULT_FAILED
     peer, report = call.peer, call.report
-    call.after_ack.append(lambda: telem.send(peer, msg_id, report()))
+    call.after_ack.append(lambda: _send(peer, msg_id, report()))
     return M.MAV_RESULT_ACCEPTED
 
 
 def _request_message(call: Call) -> int:
     return _send_after_ack(call, _msg_id(call.params[0]))
+
+
+def _get_home_position(call: Call) -> int:
+    """ArduPilot sends HOME_POSITION and GPS_GLOBAL_ORIGIN at once, then the ACK. Home is
+    always set here (fixed at construction), so never FAILED."""
+    report = call.report()
+    _send(call.peer, M.MAVLINK_MSG_ID_HOME_POSITION, report)
+    _send(call.peer, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, report)
+    return M.MAV_RESULT_ACCEPTED
 
 
 def _autopilot_capabilities(call: Call) -> int:
@@ -188,6 +212,7 @@ COMMANDS: dict[int, Callable[[Call], int]] = {
     M.MAV_CMD_NAV_LOITER_UNLIM: _loiter,
     M.MAV_CMD_CONDITION_YAW: _condition_yaw,
     M.MAV_CMD_REQUEST_MESSAGE: _request_message,
+    M.MAV_CMD_GET_HOME_POSITION: _get_home_position,
     M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _autopilot_capabilities,
     M.MAV_CMD_SET_MESSAGE_INTERVAL: _set_message_interval,
     M.MAV_CMD_GET_MESSAGE_INTERVAL: _get_message_interval,

@@ -40,8 +40,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from vehicle.airframe.controller import Phase
 from vehicle.airframe.params import to_si
 from vehicle.airframe.quadrotor import Quadrotor, State
-from vehicle.autopilot import commands, params, setpoint
+from vehicle.autopilot import commands, ftp, mission, params, setpoint, streams
 from vehicle.autopilot import telemetry as telem
+from vehicle.autopilot.battery import Battery
 from vehicle.autopilot.endpoints import Peer
 from vehicle.autopilot.link import DEFAULT_URL, Links
 from vehicle.autopilot.modes import AIRBORNE, GUIDED_FLAG, Flight, Mode, mode_of, start_mode
@@ -83,6 +84,10 @@ class Autopilot:
             raise ValueError(f"home must be (lat deg, lon deg, alt m), got {home!r}")
         self.quad = quad
         self.system_id = int(system_id)
+        url = [url] if isinstance(url, str) else list(url)  # channel n = url[n] (SRn_ rates)
+        self._params = params.Store(quad, self.system_id, channels=len(url))
+        self._battery = Battery(self._params.values)
+        self._epoch = time.time()  # SYSTEM_TIME: UNIX time of time_boot 0
         self.home = (lat, lon, alt)
         self._lock = threading.RLock()
         self._rate = quad.rate_hz
@@ -93,13 +98,21 @@ class Autopilot:
         self._text_id = 0  # STATUSTEXT id of the last chunked text
         self._flight = Flight(quad, self._text)
         self._flight.restart(mode, self.time)
+        self._missions = mission.Missions(self.home, self._text)  # stored, not flown
+        self._ftp = ftp.Server(self._params.entries, self._text)
         self._handlers: dict[str, Callable[[Peer, mavlink.MAVLink_message], None]] = {
             **dict.fromkeys(commands.MESSAGES, self._on_command),
             **dict.fromkeys(params.MESSAGES, self._on_param),
+            **dict.fromkeys(mission.MESSAGES, self._on_mission),
+            **dict.fromkeys(ftp.MESSAGES, self._on_ftp),
             "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target,
+            "REQUEST_DATA_STREAM": lambda peer, msg: streams.request(peer, msg, self.time),
         }
-        self._links = Links(url, self.system_id, COMPONENT_ID, signing_key,
-                            lambda peer: telem.greet(peer, self.time))
+        self._links = Links(url, self.system_id, COMPONENT_ID, signing_key, self._greet)
+        for peer in self._links.peers:  # udpout peers, greeted before their channel was known
+            self._greet(peer)
+        self._params.listeners.append(
+            lambda name, value: streams.retune(self._links.peers, name, value, self.time))
         log.info("autopilot sysid %d on %s", self.system_id, ", ".join(self._links.urls))
 
     # --- public API -----------------------------------------------------------------------
@@ -117,6 +130,11 @@ class Autopilot:
     def urls(self) -> list[str]:
         """The endpoints as bound, e.g. ``['tcpin:127.0.0.1:5760']``."""
         return self._links.urls
+
+    @property
+    def parameters(self) -> params.Store:
+        """Every parameter, the airframe's and the autopilot's: ``entries()``, ``get``, ``set``."""
+        return self._params
 
     @property
     def mode(self) -> str:
@@ -169,10 +187,11 @@ class Autopilot:
                 h = k / self._rate
                 self._flight.guide(self.time, h)
                 self.quad.advance(h)
+                self._battery.advance(self.quad.state.motor_commands, h)
                 self._ticks += k
                 n -= k
                 self._flight.supervise()
-                telem.send_due(self._links.peers, self.time, self._report)
+                telem.send_due(self._links.peers, self.time, self._report, self.quad.armed)
             telem.send_wall_heartbeats(self._links.peers, self._report)
             self._links.flush()
 
@@ -219,6 +238,7 @@ class Autopilot:
             state = self.quad.reset(position=position, velocity=velocity, yaw=yaw,
                                     on_ground=on_ground)
             self._flight.restart(mode, self.time)
+            self._battery.reset()  # a new flight, a fresh pack
             return state
 
     def close(self) -> None:
@@ -265,8 +285,12 @@ class Autopilot:
         if flight.mode is Mode.GUIDED:
             g = flight.guided
             target = (g.vel[0], g.vel[1], -g.climb, -g.height, quad.yaw_target)
+        battery = self._battery.reading() if self._battery.monitored else None
         return telem.Report(self.time, quad.state, int(flight.mode), base, status,
-                            _LANDED_STATE[phase], self.home, target)
+                            _LANDED_STATE[phase], self.home, target,
+                            quad.get_property("ap/thr/collective"), battery,
+                            self._params.values, self._epoch,
+                            mission.current_message(self._missions))
 
     # --- incoming messages ----------------------------------------------------------------
     def _poll(self) -> int:
@@ -275,6 +299,7 @@ class Autopilot:
             handler = self._handlers.get(msg.get_type())
             if handler is not None and self._for_us(msg):
                 handler(peer, msg)
+        self._missions.update()  # re-request or time out a mission upload (wall clock)
         if received:
             self._flight.note()
         return len(received)
@@ -288,7 +313,16 @@ class Autopilot:
         commands.handle(msg, peer, self._flight, self.time, self._report)
 
     def _on_param(self, peer: Peer, msg: mavlink.MAVLink_message) -> None:
-        params.handle(msg, peer, self.quad, self._text, self._links.broadcast)
+        params.handle(msg, peer, self._params, self._text, self._links.broadcast)
+
+    def _greet(self, peer: Peer) -> None:
+        streams.greet(peer, self.time, getattr(self, "_links", None), self._params.values)
+
+    def _on_mission(self, peer: Peer, msg: mavlink.MAVLink_message) -> None:
+        self._missions.handle(msg, peer)
+
+    def _on_ftp(self, peer: Peer, msg: mavlink.MAVLink_message) -> None:
+        self._ftp.handle(msg, peer)
 
     def _on_position_target(self, peer: Peer, msg: mavlink.MAVLink_message) -> None:
         """A velocity setpoint: flown in GUIDED while airborne, refused (and stopped for) when
