@@ -49,6 +49,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/env.py
 	$(BIN)/python benchmarks/sitl.py
 	$(BIN)/python benchmarks/analyse.py
+	$(BIN)/python benchmarks/gcs_connect.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
