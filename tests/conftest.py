@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 
@@ -26,3 +29,31 @@ def corridor(port_y: float = -50.0, starboard_y: float = 2.0, height: float = 30
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def ap() -> Iterator[object]:
+    """An autopilot on a free loopback TCP port, stepped by the test itself."""
+    from vehicle import Quadrotor
+    from vehicle.autopilot import Autopilot
+
+    a = Autopilot(Quadrotor(), url="tcpin:127.0.0.1:0")
+    yield a
+    a.close()
+
+
+@pytest.fixture
+def realtime_ap(ap) -> Iterator[object]:
+    """The ``ap`` fixture flown in real time by a runner thread, as a ground station meets a
+    vehicle (its time-outs are wall-clock); stopped and joined after the test."""
+    from vehicle.autopilot import run
+
+    stop = threading.Event()
+    runner = threading.Thread(target=run, args=(ap,), kwargs={"speedup": 1.0, "stop": stop},
+                              daemon=True)
+    runner.start()
+    try:
+        yield ap
+    finally:
+        stop.set()
+        runner.join(5.0)

@@ -17,7 +17,6 @@ import pytest
 from pymavlink import mavftp, mavutil
 from pymavlink.dialects.v20 import ardupilotmega as v20
 
-from vehicle import Quadrotor
 from vehicle.autopilot import Autopilot, run
 
 pytestmark = pytest.mark.timeout(60)
@@ -93,13 +92,6 @@ class Ftp:
                 return out
             assert (r.opcode, r.offset, r.req_opcode) == (ACK, len(out), READ)
             out += r.data
-
-
-@pytest.fixture
-def ap():
-    a = Autopilot(Quadrotor(), url="tcpin:127.0.0.1:0")
-    yield a
-    a.close()
 
 
 @pytest.fixture

@@ -15,7 +15,6 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as v20
 
-from vehicle import Quadrotor
 from vehicle.autopilot import DEFAULT_HOME, Autopilot, mission
 
 pytestmark = pytest.mark.timeout(60)
@@ -96,13 +95,6 @@ class Link:
             if req is not None:
                 assert (req.mission_type, req.target_system) == (kind, self.c.source_system)
                 self.item(req.seq, items[req.seq], kind)
-
-
-@pytest.fixture
-def ap():
-    a = Autopilot(Quadrotor(), url="tcpin:127.0.0.1:0")
-    yield a
-    a.close()
 
 
 @pytest.fixture

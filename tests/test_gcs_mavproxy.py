@@ -35,8 +35,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from vehicle import Quadrotor
-from vehicle.autopilot import Autopilot, run
+from vehicle.autopilot import Autopilot
 
 pytestmark = pytest.mark.timeout(150)
 
@@ -138,22 +137,6 @@ class MavProxy:
         self._reader.join(2.0)
 
 
-@pytest.fixture
-def vehicle():
-    """An autopilot on a free loopback port, flown in real time by a runner thread."""
-    ap = Autopilot(Quadrotor(), url="tcpin:127.0.0.1:0")
-    stop = threading.Event()
-    runner = threading.Thread(target=run, args=(ap,), kwargs={"speedup": 1.0, "stop": stop},
-                              daemon=True)
-    runner.start()
-    try:
-        yield ap
-    finally:
-        stop.set()
-        runner.join(5.0)
-        ap.close()
-
-
 def vehicle_param_count(port: int) -> int | None:
     """The vehicle's own parameter count (PARAM_VALUE.param_count), asked over its own link:
     the number every ground station must end up with."""
@@ -181,7 +164,8 @@ def _list_answered(mp: MavProxy, command: str, items: str, problems: list[str]) 
         problems.append(f"'{command}': {got[2].group(1)} {items} announced, never all received")
 
 
-def test_mavproxy_connects_fetches_parameters_and_lists_plans(vehicle: Autopilot) -> None:
+def test_mavproxy_connects_fetches_parameters_and_lists_plans(realtime_ap: Autopilot) -> None:
+    vehicle = realtime_ap
     port = int(vehicle.urls[0].rsplit(":", 1)[1])
     expected = vehicle_param_count(port)
     assert expected, "the vehicle does not answer PARAM_REQUEST_READ"

@@ -16,8 +16,6 @@ ground station connects to it.
 
 from __future__ import annotations
 
-import threading
-
 import pytest
 from gcs_qgc import (
     COMMAND_ACK_TIMEOUT_S,
@@ -28,8 +26,7 @@ from gcs_qgc import (
     run_qgc,
 )
 
-from vehicle import Quadrotor
-from vehicle.autopilot import Autopilot, run
+from vehicle.autopilot import Autopilot
 
 pytestmark = pytest.mark.timeout(150)
 
@@ -51,19 +48,9 @@ SHOWN = ("gps_fix", "ground_speed", "climb", "battery", "home", "prearm_ready")
 
 
 @pytest.fixture
-def vehicle_port():
-    """An autopilot on a free loopback port, flown in real time by a runner thread."""
-    ap = Autopilot(Quadrotor(), url="tcpin:127.0.0.1:0")
-    stop = threading.Event()
-    runner = threading.Thread(target=run, args=(ap,), kwargs={"speedup": 1.0, "stop": stop},
-                              daemon=True)
-    runner.start()
-    try:
-        yield int(ap.urls[0].rsplit(":", 1)[1])
-    finally:
-        stop.set()
-        runner.join(5.0)
-        ap.close()
+def vehicle_port(realtime_ap: Autopilot) -> int:
+    """The real-time autopilot's TCP port."""
+    return int(realtime_ap.urls[0].rsplit(":", 1)[1])
 
 
 def first_minute_problems(r: QgcResult) -> list[str]:

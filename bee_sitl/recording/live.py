@@ -18,25 +18,20 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bee_sitl.config import option
-from bee_sitl.frames import DEFAULT_ENDPOINT, zenoh_config
+from bee_sitl.frames import zenoh_config
 from bee_sitl.progress import interactive
 from bee_sitl.recording.foxglove import Converter, Message
+from bee_sitl.recording.writer import SubscriberConfig
 
 HOST = "127.0.0.1"
 
 
 @dataclass
-class ViewConfig:
+class ViewConfig(SubscriberConfig):
     """``bee-sitl view``: every default here is the command's default."""
 
     port: int = field(default=8765, metadata=option(
         "WebSocket port on 127.0.0.1 (0: any free port)", minimum=0))
-    key: str = field(default="bee/**", metadata=option("Zenoh key expression"))
-    zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
-        "Zenoh endpoint to connect to (repeatable)", repeat=True))
-    duration: float | None = field(default=None, metadata=option(
-        "wall seconds, then stop (default: until Ctrl-C)", parse=float, positive=True))
-    quiet: bool = field(default=False, metadata=option("no progress line"))
 
 
 class LiveServer:

@@ -103,16 +103,22 @@ class Recorder:
 
 
 @dataclass
-class RecordConfig:
-    """``bee-sitl record``: every default here is the command's default."""
+class SubscriberConfig:
+    """What every Zenoh subscriber command (``record``, ``view``) takes, defaults included."""
 
-    out: str = field(default="", metadata=option("the .mcap file to write", required=True))
     key: str = field(default="bee/**", metadata=option("Zenoh key expression"))
     zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint to connect to (repeatable)", repeat=True))
     duration: float | None = field(default=None, metadata=option(
         "wall seconds, then stop (default: until Ctrl-C)", parse=float, positive=True))
     quiet: bool = field(default=False, metadata=option("no progress line"))
+
+
+@dataclass
+class RecordConfig(SubscriberConfig):
+    """``bee-sitl record``: every default here is the command's default."""
+
+    out: str = field(default="", metadata=option("the .mcap file to write", required=True))
 
 
 def run(cfg: RecordConfig) -> int:
