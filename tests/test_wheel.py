@@ -63,11 +63,20 @@ def test_the_wheel_carries_the_data_the_main_job_reads(installed: Path, tmp_path
     assert int(agents) == 4 and int(params) > 0
 
 
-def test_bee_sitl_sitl_flies_from_the_installed_wheel(installed: Path, tmp_path: Path) -> None:
-    """The README's main job without the checkout, through the wheel's console script."""
-    script = installed / "bin" / "bee-sitl"
-    assert script.is_file()
-    res = run_installed(installed, tmp_path, str(script), "sitl", "--lockstep",
+@pytest.mark.parametrize("entry", ["console script", "scripts/sitl.py"])
+def test_the_main_job_flies_from_the_installed_wheel(installed: Path, tmp_path: Path,
+                                                     entry: str) -> None:
+    """The README's main job without the checkout: the wheel's `bee-sitl sitl`, and the thin
+    `scripts/sitl.py` (copied out of the checkout) on the installed package."""
+    if entry == "console script":
+        script = installed / "bin" / "bee-sitl"
+        assert script.is_file()
+        cmd = [str(script), "sitl"]
+    else:
+        script = tmp_path / "sitl.py"
+        shutil.copy(ROOT / "scripts" / "sitl.py", script)
+        cmd = [str(script)]
+    res = run_installed(installed, tmp_path, *cmd, "--lockstep",
                         "--start", "air", "--tunnel", "basic", "--seed", "4", "--vehicle",
                         "w1", "--out", "figs")
     assert res.returncode in (0, 1), res.stderr  # 1: the agent crashed; the stack still ran
