@@ -204,11 +204,13 @@ def test_sys_status_follows_arming_check_fence_type_and_batt_monitor(gcs):
     s.run(0.5)
     st = s.last("SYS_STATUS")
     # no checks: pre-arm present only; a polygon fence with no points is not present (but
-    # healthy); no monitor: the battery present only, and no readings
+    # healthy); no monitor: the battery present, not enabled, healthy (AP_BattMonitor::healthy()
+    # is true with no pack), and no readings
     assert st.onboard_control_sensors_present == SENSORS | COPTER | POS | BATTERY | PREARM \
         | TERRAIN
     assert st.onboard_control_sensors_enabled == SENSORS | COPTER | TERRAIN
-    assert st.onboard_control_sensors_health == SENSORS | COPTER | TERRAIN | FENCE | NOT_FAILED
+    assert st.onboard_control_sensors_health == SENSORS | COPTER | TERRAIN | FENCE | NOT_FAILED \
+        | BATTERY
     assert (st.voltage_battery, st.current_battery, st.battery_remaining) == (0, -1, -1)
     assert count(s, "BATTERY_STATUS") == 0
 
@@ -363,3 +365,14 @@ def test_mission_current_streams_with_sys_status_and_counts_the_uploaded_items(b
     s.run(1.0)
     last = [m for m in s.log if m.get_type() == "MISSION_CURRENT"][-1]
     assert (last.seq, last.total, last.mission_state) == (0, 2, M.MISSION_STATE_NOT_STARTED)
+
+
+def test_request_message_of_message_interval_is_get_message_interval(gcs):
+    """ArduPilot answers REQUEST_MESSAGE(MESSAGE_INTERVAL, id) as GET_MESSAGE_INTERVAL(id): the
+    fixture's 10 Hz EXTRA1 gives ATTITUDE every 1000 // 10 = 100 ms."""
+    s = gcs
+    ack = s.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_MESSAGE_INTERVAL,
+                    M.MAVLINK_MSG_ID_ATTITUDE)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    m = s.last("MESSAGE_INTERVAL")
+    assert (m.message_id, m.interval_us) == (M.MAVLINK_MSG_ID_ATTITUDE, 100_000)

@@ -13,7 +13,7 @@ standard input on a pipe, and the test types ``wp list`` etc. once the parameter
 as a user at the console would.
 
 What is checked is what MAVProxy tells its user: the vehicle detected, every parameter
-received (``Received N parameters`` or ``... (ftp)``, N = the vehicle's parameter count),
+received over MAVLink FTP (``Received N parameters (ftp)``, N = the vehicle's count),
 ``wp list``/``fence list``/``rally list`` answered (``Requesting N waypoints ...``, and for a
 non-empty list ``Saved waypoints to way.txt``), and none of ``fence breach``, a pre-arm or
 arming complaint, or an FTP/protocol time-out.
@@ -176,9 +176,9 @@ def test_mavproxy_connects_fetches_parameters_and_lists_plans(realtime_ap: Autop
             if mp.wait_for(r"Detected vehicle 1:1", CONNECT_S) is None:
                 problems.append(f"no 'Detected vehicle 1:1' within {CONNECT_S} s")
             else:
-                got = mp.wait_for(r"Received (\d+) parameters", PARAMS_S)
-                if got is None:
-                    problems.append(f"no 'Received N parameters' within {PARAMS_S} s")
+                got = mp.wait_for(r"Received (\d+) parameters \(ftp\)", PARAMS_S)
+                if got is None:  # FTP first: the fallback to PARAM_REQUEST_LIST waits a time-out
+                    problems.append(f"no 'Received N parameters (ftp)' within {PARAMS_S} s")
                 elif int(got[2].group(1)) != expected:
                     problems.append(f"MAVProxy received {got[2].group(1)} parameters, the "
                                     f"vehicle has {expected}")

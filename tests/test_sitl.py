@@ -6,7 +6,9 @@ are marked slow: CI runs them, `make test-fast` skips them.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -220,11 +222,28 @@ def test_sitl_script_flies_reports_and_leaves_no_process(tmp_path: Path) -> None
     assert children.stdout.strip() == ""
 
 
+def launch(script: Path, *args: str) -> subprocess.Popen:
+    """The launcher in a process group of its own, so :func:`end` can reach its children even
+    when a failed assertion skipped the Ctrl-C that ends them."""
+    return subprocess.Popen([sys.executable, str(script), *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def end(p: subprocess.Popen) -> None:
+    """Whatever is left of a launched flight: the launcher and every child in its group."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(30)
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+
+
 def test_sitl_ctrl_c_ends_every_child(tmp_path: Path) -> None:
     script = Path(__file__).resolve().parents[1] / "scripts" / "sitl.py"
-    p = subprocess.Popen([sys.executable, str(script), "--speedup", "1", "--tunnel", "empty",
-                          "--vehicle", "t77", "--out", str(tmp_path)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = launch(script, "--speedup", "1", "--tunnel", "empty", "--vehicle", "t77", "--out",
+               str(tmp_path))
     try:
         wait_for(lambda: subprocess.run(["pgrep", "-f", "bee_sitl.cli fly .*--vehicle t77"],
                                         capture_output=True).returncode == 0, 60, "fly")
@@ -232,9 +251,7 @@ def test_sitl_ctrl_c_ends_every_child(tmp_path: Path) -> None:
         p.send_signal(signal.SIGINT)
         code = p.wait(30)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+        end(p)
     assert code == 130
     assert "interrupted" in p.stderr.read()
     left = subprocess.run(["pgrep", "-f", "bee_sitl.cli (sim|fly) .*--vehicle t77"],
@@ -258,16 +275,19 @@ def test_signed_link_flies_and_an_unsigned_client_is_refused(tmp_path: Path, age
         stack.stop()
 
 
-def test_sitl_foxglove_serves_the_live_flight_and_ends_the_viewer(tmp_path: Path) -> None:
+def test_sitl_foxglove_and_a_ground_station_join_the_flight(tmp_path: Path) -> None:
     """`--foxglove PORT`: a Foxglove client connecting to the launched flight is advertised the
-    flight's channels and receives its frames; Ctrl-C ends the viewer with the rest."""
+    flight's channels and receives its frames; `--gcs URL --home 47,8,500`: a ground station on
+    that endpoint sees the vehicle at that home (GPS_RAW_INT within 1e-4 deg: the spawn is a few
+    metres from the origin); Ctrl-C ends the viewer with the rest."""
+    from pymavlink import mavutil
     from websockets.sync.client import connect
 
     script = Path(__file__).resolve().parents[1] / "scripts" / "sitl.py"
-    port = free_port()
-    p = subprocess.Popen([sys.executable, str(script), "--speedup", "1", "--tunnel", "empty",
-                          "--vehicle", "fx1", "--foxglove", str(port), "--out", str(tmp_path)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    port, gcs_port = free_port(), free_port()
+    p = launch(script, "--speedup", "1", "--tunnel", "empty", "--vehicle", "fx1", "--foxglove",
+               str(port), "--out", str(tmp_path), "--gcs", f"tcpin:127.0.0.1:{gcs_port}",
+               "--home", "47,8,500")
     topics: set[str] = set()
     frames = 0
     try:
@@ -298,13 +318,37 @@ def test_sitl_foxglove_serves_the_live_flight_and_ends_the_viewer(tmp_path: Path
                 elif msg[0] == 1 and ids.get(int.from_bytes(msg[1:5], "little")) == \
                         "bee/fx1/flow":
                     frames += 1
+        gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{gcs_port}", source_system=255)
+        try:
+            assert gcs.wait_heartbeat(timeout=10) is not None
+            for stream in (mavutil.mavlink.MAV_DATA_STREAM_EXTENDED_STATUS,
+                           mavutil.mavlink.MAV_DATA_STREAM_POSITION):
+                gcs.mav.request_data_stream_send(1, 0, stream, 5, 1)
+            local: dict[int, object] = {}
+            fixes: dict[int, object] = {}
+            give_up = time.monotonic() + 20
+            while not set(local) & set(fixes) and time.monotonic() < give_up:  # the same instant
+                m = gcs.recv_match(type=["GPS_RAW_INT", "LOCAL_POSITION_NED"], blocking=True,
+                                   timeout=1)
+                if m is not None and m.get_type() == "LOCAL_POSITION_NED":
+                    local[m.time_boot_ms] = m
+                elif m is not None:
+                    fixes[m.time_usec // 1000] = m
+        finally:
+            gcs.close()
+        both = sorted(set(local) & set(fixes))
+        assert both, f"no GPS_RAW_INT at a LOCAL_POSITION_NED's instant: {sorted(fixes)[:5]}, " \
+            f"{sorted(local)[:5]}"
+        gps, ned = fixes[both[0]], local[both[0]]  # flat earth around --home, R = 6378137 m
+        north = math.radians((gps.lat - 47e7) * 1e-7) * 6378137.0
+        east = math.radians((gps.lon - 8e7) * 1e-7) * 6378137.0 * math.cos(math.radians(47))
+        assert abs(north - ned.x) < 0.02 and abs(east - ned.y) < 0.02  # 1e-7 deg is 1.1 cm
         p.send_signal(signal.SIGINT)
         code = p.wait(30)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+        end(p)
     assert code == 130
+    assert f"and tcpin:127.0.0.1:{gcs_port} (ground station)" in p.stderr.read()
     assert {"bee/fx1/flow", "bee/fx1/flow/colour", "bee/fx1/tf", "bee/fx1/tunnel"} <= topics
     left = subprocess.run(["pgrep", "-f", "bee_sitl.cli (sim|fly|view) .*fx1"],
                           capture_output=True, text=True)

@@ -32,8 +32,10 @@ class SimConfig:
     """``bee-sitl sim``: the world process; every default here is the command's default."""
 
     tunnel: str = field(default="basic", metadata=option("tunnel name, index or path"))
-    mavlink: str = field(default=DEFAULT_URL, metadata=option(
-        "where the autopilot listens (pymavlink connection string)"))
+    mavlink: tuple[str, ...] = field(default=(DEFAULT_URL,), metadata=option(
+        "where the autopilot listens (pymavlink connection string; repeatable: the n-th is "
+        "MAVLink channel n, rated by SRn_*, e.g. a second one for a ground station)",
+        repeat=True))
     lockstep: bool = field(default=False, metadata=option(
         "advance only when the setpoint answering the last frame arrived"))
     speedup: float = field(default=1.0, metadata=option("real time x N", positive=True))

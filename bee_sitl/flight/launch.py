@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from bee_sitl.config import option
+from bee_sitl.flight.config import DEFAULT_HOME, parse_home
 
 
 def free_port() -> int:
@@ -70,6 +71,12 @@ class LaunchConfig:
     vehicle: str = field(default="1", metadata=option("Zenoh keys bee/<vehicle>/..."))
     record: str | None = field(default=None, metadata=option(
         "also record the flight (frames, state, commands) to this MCAP file"))
+    gcs: str | None = field(default=None, metadata=option(
+        "also let a ground station in: a second MAVLink endpoint of the sim, e.g. "
+        "tcpin:127.0.0.1:5760 (QGroundControl, MAVProxy --master tcp:127.0.0.1:5760)"))
+    home: tuple[float, float, float] = field(default=DEFAULT_HOME, metadata=option(
+        "LAT,LON,ALT of the tunnel's origin, where the ground station's map puts the flight",
+        parse=parse_home, metavar="LAT,LON,ALT"))
     foxglove: int | None = field(default=None, metadata=option(
         "also serve the flight live to Foxglove on ws://127.0.0.1:PORT (bee-sitl view)",
         parse=int, minimum=1))
@@ -124,8 +131,10 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
     signal.signal(signal.SIGTERM, on_term)
     code = 1
     try:
+        gcs = ["--mavlink", args.gcs] if args.gcs else []
         sim = children.start([*py, "sim", "--tunnel", args.tunnel, "--mavlink",
-                              f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
+                              f"tcpin:127.0.0.1:{mav}", *gcs, "--zenoh-listen", endpoint,
+                              "--home", ",".join(f"{v:.9g}" for v in args.home),
                               "--start", args.start, "--seed", str(args.seed),
                               "--airframe", env_kwargs(meta)["airframe"], "--vehicle",
                               args.vehicle, "--size",
@@ -135,6 +144,10 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
         if args.record:
             recorder = children.start([*py, "record", "--out", args.record, "--zenoh-connect",
                                        endpoint, "--key", f"bee/{args.vehicle}/**", "--quiet"])
+        print(f"{prog}: MAVLink tcp:127.0.0.1:{mav}"
+              + (f" and {args.gcs} (ground station)" if args.gcs else "")
+              + f", Zenoh {endpoint} (bee-sitl record/view --zenoh-connect {endpoint})",
+              file=sys.stderr)
         if args.foxglove is not None:
             children.start([*py, "view", "--zenoh-connect", endpoint, "--key",
                             f"bee/{args.vehicle}/**", "--port", str(args.foxglove), "--quiet"])

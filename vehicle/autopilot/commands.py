@@ -167,7 +167,11 @@ def _send_after_ack(call: Call, msg_id: int) -> int:
 
 
 def _request_message(call: Call) -> int:
-    return _send_after_ack(call, _msg_id(call.params[0]))
+    msg_id = _msg_id(call.params[0])
+    if msg_id == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:  # ArduPilot: GET_MESSAGE_INTERVAL of param2
+        return _get_message_interval(Call(call.flight, call.peer, call.now, call.report,
+                                          call.params[1:]))
+    return _send_after_ack(call, msg_id)
 
 
 def _get_home_position(call: Call) -> int:

@@ -147,9 +147,9 @@ def sensor_flags(r: Report) -> tuple[int, int, int]:
         enabled |= POS_CONTROL
         health |= POS_CONTROL
     present |= M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK
+    health |= M.MAV_SYS_STATUS_SENSOR_BATTERY  # AP_BattMonitor::healthy(), true with no pack
     if r.battery is not None:
         enabled |= M.MAV_SYS_STATUS_SENSOR_BATTERY
-        health |= M.MAV_SYS_STATUS_SENSOR_BATTERY
     if p.get("ARMING_CHECK", 1) != 0:
         enabled |= M.MAV_SYS_STATUS_PREARM_CHECK
         health |= M.MAV_SYS_STATUS_PREARM_CHECK
