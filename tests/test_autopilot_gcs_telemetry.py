@@ -66,23 +66,19 @@ def set_param(s: Session, name: str, value: float):
 
 
 @pytest.fixture
-def bare():
-    """An autopilot and a client that has not asked for any stream."""
-    ap = Autopilot(Quadrotor(), url="tcpin:127.0.0.1:0")
+def bare(ap):
+    """A client of the ``ap`` fixture that has not asked for any stream."""
     s = connect(ap, streams=False)
     yield s
     s.c.close()
-    ap.close()
 
 
 @pytest.fixture
-def gcs():
+def gcs(ap):
     """A client that asked for every group at 10 Hz (as MAVProxy does)."""
-    ap = Autopilot(Quadrotor(), url="tcpin:127.0.0.1:0")
     s = connect(ap)
     yield s
     s.c.close()
-    ap.close()
 
 
 # --- stream rates ------------------------------------------------------------------------
