@@ -30,6 +30,10 @@ from tunnels.raycast import cast_rays
 R_BODY_FROM_CAM = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
+MAX_SIDE = 4096  # px: the largest camera side anything builds or a checkpoint may claim
+MAX_PIXELS = 4096 * 1024  # about 4 Mpx: a few hundred MB of per-pixel arrays
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """What fixes the camera; stored in checkpoints so later tools can check they match."""
@@ -44,6 +48,10 @@ class CameraConfig:
     def __post_init__(self) -> None:
         if self.width < 2 or self.height < 2:
             raise ValueError(f"camera size {self.width}x{self.height}: need at least 2x2 pixels")
+        if max(self.width, self.height) > MAX_SIDE or self.width * self.height > MAX_PIXELS:
+            raise ValueError(f"camera size {self.width}x{self.height}: at most {MAX_SIDE} px a "
+                             f"side and {MAX_PIXELS:,} pixels (each pixel's rays and flow are "
+                             "held in memory)")
         if not 0.0 < self.fov_deg < 180.0:
             raise ValueError(f"camera fov {self.fov_deg}°: must be between 0 and 180 degrees")
 

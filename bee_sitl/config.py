@@ -111,6 +111,8 @@ def build(cls: type[T], args: argparse.Namespace, **extra: Any) -> T:
         if meta["repeat"]:
             value = tuple(value)
         name = meta["flag"] or "--" + f.name.replace("_", "-")
+        if isinstance(value, float) and math.isnan(value):
+            raise ValueError(f"{name} nan: not a number")
         if meta["minimum"] is not None and value < meta["minimum"]:
             raise ValueError(f"{name} {value}: must be >= {meta['minimum']:g}")
         if meta["positive"] and not value > 0:

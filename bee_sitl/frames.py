@@ -10,6 +10,7 @@ command messages are small JSON objects.
 from __future__ import annotations
 
 import json
+import re
 import struct
 from dataclasses import dataclass
 from typing import Any
@@ -27,6 +28,18 @@ FLOW_HEADER = struct.Struct("<4s5H2xQd3d3d3d")
 
 def key(vehicle: str, topic: str) -> str:
     return f"bee/{vehicle}/{topic}"
+
+
+VEHICLE_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}")  # one Zenoh key chunk, no wildcards
+
+
+def parse_vehicle(text: str) -> str:
+    """A vehicle id for ``bee/<vehicle>/...``: one Zenoh key chunk (no '/', '*', '$', '?',
+    '#', not empty), so every key built from it is valid and matches only this vehicle."""
+    if not VEHICLE_ID.fullmatch(text):
+        raise ValueError(f"--vehicle {text!r}: use 1-64 letters, digits, '_', '-' or '.' "
+                         "(it becomes the Zenoh key chunk bee/<vehicle>/...)")
+    return text
 
 
 @dataclass

@@ -23,6 +23,8 @@ def render_frame(tunnel: Tunnel, camera: FlowCamera, pose: np.ndarray,
 def write_npz(path: str | Path, frame: Frame, camera: FlowCamera, pose: np.ndarray,
               velocity: np.ndarray, tunnel: Tunnel) -> Path:
     path = Path(path)
+    if path.suffix != ".npz":  # numpy would add it anyway: report the file actually written
+        path = path.with_name(path.name + ".npz")
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(
         path, depth=frame.depth, flow=frame.flow, obs=frame.obs, range=frame.range,

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from bee_sitl.camera import CameraConfig
 from bee_sitl.config import option, parse_numbers
-from bee_sitl.frames import DEFAULT_ENDPOINT
+from bee_sitl.frames import DEFAULT_ENDPOINT, parse_vehicle
 from vehicle import DEFAULT_AIRFRAME
 from vehicle.autopilot import DEFAULT_HOME, DEFAULT_URL
 
@@ -39,7 +39,8 @@ class SimConfig:
     lockstep: bool = field(default=False, metadata=option(
         "advance only when the setpoint answering the last frame arrived"))
     speedup: float = field(default=1.0, metadata=option("real time x N", positive=True))
-    vehicle: str = field(default="1", metadata=option("Zenoh keys bee/<vehicle>/..."))
+    vehicle: str = field(default="1", metadata=option(
+        "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
     listen: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint to listen on (repeatable)", flag="--zenoh-listen", repeat=True))
     start: str = field(default="ground", metadata=option(
@@ -51,7 +52,7 @@ class SimConfig:
     airframe: str = field(default=DEFAULT_AIRFRAME, metadata=option(
         "the airframe's parameter set: a name (quad450, quad450-unshaped) or a .parm path"))
     duration: float = field(default=math.inf, metadata=option(
-        "simulated seconds, then exit (default: until stopped)"))
+        "simulated seconds, then exit (default: until stopped)", positive=True))
     signing_key: str | None = field(default=None, metadata=option(
         "MAVLink 2 signing passphrase; unsigned packets are then refused"))
     stats: str | None = field(default=None, metadata=option(

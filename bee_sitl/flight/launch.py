@@ -23,6 +23,7 @@ import numpy as np
 
 from bee_sitl.config import option
 from bee_sitl.flight.config import DEFAULT_HOME, parse_home
+from bee_sitl.frames import parse_vehicle
 
 
 def free_port() -> int:
@@ -68,7 +69,8 @@ class LaunchConfig:
     seed: int = field(default=0, metadata=option("draws the spawn point"))
     start: str = field(default="ground", metadata=option(
         "take off from the floor, or start hovering at the spawn", choices=("ground", "air")))
-    vehicle: str = field(default="1", metadata=option("Zenoh keys bee/<vehicle>/..."))
+    vehicle: str = field(default="1", metadata=option(
+        "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
     record: str | None = field(default=None, metadata=option(
         "also record the flight (frames, state, commands) to this MCAP file"))
     gcs: str | None = field(default=None, metadata=option(

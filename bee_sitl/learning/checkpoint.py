@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from bee_sitl import __version__
+from bee_sitl.camera import MAX_SIDE
 
 SHIPPED = "agents"  # package folder of the shipped agents
 
@@ -49,11 +50,36 @@ def read_meta(ckpt: str | Path) -> dict[str, Any]:
                          "from `bee-sitl train` (which writes both)")
     try:
         meta = json.loads(p.read_text())
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise ValueError(f"{p}: unreadable metadata ({exc}); re-save the checkpoint") from None
-    if meta.get("package") != "bee-sitl" or "env" not in meta:
+    if not isinstance(meta, dict) or meta.get("package") != "bee-sitl" \
+            or not isinstance(meta.get("env"), dict):
         raise ValueError(f"{p}: not bee-sitl checkpoint metadata (no 'env' options)")
+    _check_env(meta["env"], p)
     return meta
+
+
+def _check_env(env: dict[str, Any], where: Path) -> None:
+    """The metadata fields later tools build the observation from, with their types: a
+    hand-edited or foreign file is refused here, in one line, not deep inside torch."""
+    def bad(field: str, want: str) -> ValueError:
+        return ValueError(f"{where}: env.{field} must be {want}; re-save the checkpoint with "
+                          "`bee-sitl train`")
+
+    cam = env.get("camera")
+    if not isinstance(cam, dict):
+        raise bad("camera", "an object of camera options")
+    for name in ("width", "height"):
+        v = cam.get(name)
+        if type(v) is not int or not 2 <= v <= MAX_SIDE:
+            raise bad(f"camera.{name}", f"an integer in [2, {MAX_SIDE}]")
+    fs = env.get("frame_stack")
+    if type(fs) is not int or not 1 <= fs <= 64:
+        raise bad("frame_stack", "an integer in [1, 64]")
+    if not isinstance(env.get("task"), dict):
+        raise bad("task", "an object of task options")
+    if "airframe" in env and not isinstance(env["airframe"], str):
+        raise bad("airframe", "a parameter-set name")
 
 
 def shipped_agents() -> list[Path]:
@@ -95,8 +121,15 @@ def load_model(ckpt: str | Path, device: str = "cpu", **kwargs: Any) -> Any:
 
     from bee_sitl.learning.policy import policy_kwargs
 
-    return PPO.load(str(ckpt), device=device,
-                    custom_objects={"policy_kwargs": policy_kwargs()}, **kwargs)
+    try:
+        return PPO.load(str(ckpt), device=device,
+                        custom_objects={"policy_kwargs": policy_kwargs()}, **kwargs)
+    except (OSError, MemoryError, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # SB3 asserts, KeyErrors, BadZipFile, torch's unpickling ...
+        raise ValueError(f"{ckpt}: not a loadable PPO checkpoint ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else 'no detail'}); give a "
+                         ".zip written by `bee-sitl train`") from None
 
 
 def save_for_shipping(model: Any, path: str | Path) -> Path:
@@ -113,6 +146,17 @@ def save_for_shipping(model: Any, path: str | Path) -> Path:
 
 def load_policy(ckpt: str | Path, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
     """SB3 PPO model and its metadata, after checking the metadata exists."""
+    from bee_sitl.task import OBS_CHANNELS
+
     meta = read_meta(ckpt)
     meta["path"] = str(ckpt)
-    return load_model(ckpt, device), meta
+    model = load_model(ckpt, device)
+    cam, stack = meta["env"]["camera"], meta["env"]["frame_stack"]
+    said = (OBS_CHANNELS * stack, cam["height"], cam["width"])
+    takes = tuple(model.observation_space.shape)
+    if takes != said:
+        raise ValueError(f"{meta_path(ckpt)}: says the network sees {'x'.join(map(str, said))} "
+                         f"(stack x channels, height, width), the network in {Path(ckpt).name} "
+                         f"takes {'x'.join(map(str, takes))}; the metadata belongs to another "
+                         "checkpoint")
+    return model, meta

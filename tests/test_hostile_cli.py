@@ -1,0 +1,110 @@
+"""Hostile or careless command lines and checkpoints: one line, exit 2, never a traceback.
+
+Each case is one a review found giving a traceback (or silently accepting nonsense); the
+checkpoint cases doctor a copy of a shipped agent's metadata, so the network is real.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from bee_sitl.cli import main
+from bee_sitl.learning.checkpoint import shipped_agents
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
+    """Run ``bee-sitl argv``; it must fail with status 2 and one error line (an option that
+    does not parse is argparse's: its usage lines, then that one line)."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if ": error: " in line]
+    assert code == 2 and len(errors) == 1 and "Traceback" not in "\n".join(err), (code, err)
+    assert errors[0].startswith(f"bee-sitl {argv[0]}: error: ")
+    assert err[-1] == errors[0]
+    return errors[0]
+
+
+@pytest.fixture
+def agent(tmp_path: Path) -> tuple[Path, dict]:
+    """A copy of shipped agent 0 and its metadata, to doctor."""
+    src = shipped_agents()[0]
+    zip_ = tmp_path / "agent.zip"
+    shutil.copy(src, zip_)
+    return zip_, json.loads(src.with_suffix(".json").read_text())
+
+
+def doctored(agent: tuple[Path, dict], meta: object) -> str:
+    zip_, _ = agent
+    zip_.with_suffix(".json").write_text(json.dumps(meta))
+    return str(zip_)
+
+
+def test_metadata_that_is_a_list(agent, capsys) -> None:
+    line = one_line_error(capsys, ["eval", "--policy", doctored(agent, [1, 2])])
+    assert "not bee-sitl checkpoint metadata" in line
+
+
+def test_metadata_without_the_task(agent, capsys) -> None:
+    meta = json.loads(json.dumps(agent[1]))
+    del meta["env"]["task"]
+    assert "env.task" in one_line_error(capsys, ["eval", "--policy", doctored(agent, meta)])
+
+
+@pytest.mark.parametrize("field, value", [("width", 33.5), ("height", True), ("width", 10**9)])
+def test_metadata_with_a_camera_size_of_the_wrong_type_or_range(agent, capsys, field,
+                                                               value) -> None:
+    meta = json.loads(json.dumps(agent[1]))
+    meta["env"]["camera"][field] = value
+    line = one_line_error(capsys, ["eval", "--policy", doctored(agent, meta)])
+    assert f"env.camera.{field} must be an integer in [2, 4096]" in line
+
+
+def test_metadata_lying_about_the_camera_size(agent, capsys) -> None:
+    """80x60 network, metadata says 33 wide: refused before any episode (3x60x33 vs 3x60x80)."""
+    meta = json.loads(json.dumps(agent[1]))
+    meta["env"]["camera"]["width"] = 33
+    line = one_line_error(capsys, ["eval", "--policy", doctored(agent, meta)])
+    assert "sees 3x60x33" in line and "takes 3x60x80" in line
+
+
+def test_a_zip_that_holds_a_text_file(agent, capsys) -> None:
+    zip_, meta = agent
+    with zipfile.ZipFile(zip_, "w") as z:
+        z.writestr("hello.txt", "hi")
+    line = one_line_error(capsys, ["eval", "--policy", doctored(agent, meta)])
+    assert "not a loadable PPO checkpoint" in line
+
+
+@pytest.mark.parametrize("command", ["sim", "fly", "sitl"])
+@pytest.mark.parametrize("vehicle", ["", "a/b", "**", "x$y"])
+def test_a_vehicle_id_that_is_not_one_zenoh_key_chunk(capsys, command, vehicle) -> None:
+    assert "--vehicle" in one_line_error(capsys, [command, "--vehicle", vehicle])
+
+
+@pytest.mark.parametrize("argv", [["sim", "--duration", "-1"], ["sim", "--duration", "nan"],
+                                  ["sim", "--speedup", "nan"], ["sitl", "--timeout", "nan"]])
+def test_nonsense_durations_and_speeds(capsys, argv) -> None:
+    one_line_error(capsys, argv)
+
+
+def test_render_size_beyond_the_limit(capsys, tmp_path) -> None:
+    line = one_line_error(capsys, ["render", "--size", "30000x30000", "--pose", "0,0,-1.5,0",
+                                   "--out", str(tmp_path / "f")])
+    assert "at most 4096 px a side" in line
+
+
+def test_render_reports_the_file_it_wrote(capsys, tmp_path) -> None:
+    assert main(["render", "--size", "8x6", "--pose", "0,0,-1.5,0", "--out",
+                 str(tmp_path / "frame")]) == 0
+    out = capsys.readouterr().out
+    assert (tmp_path / "frame.npz").is_file() and f"{tmp_path / 'frame.npz'}" in out
