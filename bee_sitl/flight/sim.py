@@ -31,6 +31,7 @@ from bee_sitl.flight.publisher import FramePublisher
 from bee_sitl.progress import interactive
 from bee_sitl.scene import Scene
 from vehicle.autopilot import Autopilot
+from vehicle.autopilot.core import MAX_LAG_S
 from vehicle.autopilot.lockstep import Lockstep
 
 FREE_RUN_SPEEDUP = 10.0  # lockstep outside setpoint following (take-off, landing, idle)
@@ -56,6 +57,7 @@ class Sim:
         self.crashed: str | None = None
         self.min_clearance = math.inf
         self.stopping = False
+        self.stalled_s = 0.0  # wall time the loop fell behind and did not make up (clock rule)
         # measurements for benchmarks/sitl.py: frame -> applied setpoint latency (speedup
         # mode), and sim vs wall time while following setpoints (the episode)
         self.latencies: list[float] = []
@@ -68,7 +70,7 @@ class Sim:
         self.out.publish(s.t, s.position, s.velocity, s.euler, self.scene.render().obs,
                          {"tunnel": self.world.name, "armed": s.armed,
                           "mode": self.autopilot.mode, "phase": s.phase,
-                          "crashed": self.crashed})
+                          "crashed": self.crashed, "stalled_s": round(self.stalled_s, 3)})
 
     def check_collision(self) -> None:
         s = self.quad.state
@@ -100,6 +102,10 @@ class Sim:
                     pace_wall, pace_sim = time.monotonic(), self.quad.state.t
             if not (self.opt.lockstep and self.autopilot.following_setpoints):
                 ahead = (self.quad.state.t - pace_sim) / speedup - (time.monotonic() - pace_wall)
+                if ahead < -MAX_LAG_S:  # a stall: go on at the speed-up from here, no sprint
+                    self.stalled_s -= ahead
+                    pace_wall, pace_sim = time.monotonic(), self.quad.state.t
+                    ahead = 0.0
                 if ahead > 0:
                     seen = self.lockstep.setpoints
                     self.autopilot.wait(min(ahead, dt))

@@ -100,6 +100,8 @@ STATE_SCHEMA: dict[str, Any] = {
         "mode": {"type": "string", "description": "autopilot mode, e.g. GUIDED"},
         "phase": {"type": "string", "description": "landed, takeoff, flying, landing"},
         "crashed": {"type": "string", "description": "what the vehicle hit; absent until then"},
+        "stalled_s": {"type": "number", "minimum": 0, "description":
+                      "wall s the sim fell behind and did not make up (ours)"},
         "source": {"type": "string", "description": "ardupilot or pose-from; absent for ours"},
         "motor_commands": {"type": "array", "items": {"type": "number"},
                            "description": "ESC commands in [0, 1] (ardupilot)"},
