@@ -32,10 +32,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 log = logging.getLogger(__name__)
 
 DEFAULT_HOST = "127.0.0.1"  # loopback unless the connection string names another address
-MAX_PEERS = 8  # per endpoint; a ninth TCP client is accepted and closed at once
+MAX_PEERS = 8  # per endpoint
 MAX_QUEUED_BYTES = 256 * 1024  # per TCP peer; beyond this new messages are dropped
-_RECV_BYTES = 65536
-_MAX_READS = 256  # per socket per poll: bounds the work a flooding peer can cause
+# Fairness: what one peer may make the autopilot read and parse in one poll (one control
+# period or less). A flood beyond it waits in the kernel (TCP: the sender is slowed by flow
+# control) or is dropped there (UDP), so one client can neither starve the loop nor the others.
+POLL_BYTES_PER_PEER = 16 * 1024
+IDLE_EVICT_S = 5.0  # a full TCP server lets a new client in by closing one silent this long
+UDP_AGE_S = 10.0  # a udpin peer silent this long gives its slot to a new address
+_RECV_BYTES = 4096
+_MAX_READS = 256  # datagrams per UDP socket per poll (all peers together)
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,6 +131,7 @@ class _TcpConnection:
         self.sock = sock
         self.out = bytearray()
         self.dead = False
+        self.heard = time.monotonic()  # when it last sent anything
 
     def send(self, buf: bytes) -> bool:
         if self.dead:
@@ -176,7 +183,7 @@ class TcpServer(Endpoint):
                 break
             except OSError:
                 break
-            if len(self._conns) >= MAX_PEERS:
+            if len(self._conns) >= MAX_PEERS and not self._evict_idle():
                 log.warning("%s: refusing %s:%d, already %d clients", self.url, *remote[:2],
                             MAX_PEERS)
                 sock.close()
@@ -192,9 +199,10 @@ class TcpServer(Endpoint):
         received = []
         for peer, conn in list(self._conns.items()):
             msgs: list = []
-            for _ in range(_MAX_READS):
+            budget = POLL_BYTES_PER_PEER
+            while budget > 0:
                 try:
-                    data = conn.sock.recv(_RECV_BYTES)
+                    data = conn.sock.recv(min(_RECV_BYTES, budget))
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:
@@ -203,12 +211,25 @@ class TcpServer(Endpoint):
                 if not data:  # orderly shutdown by the client
                     conn.dead = True
                     break
+                budget -= len(data)
+                conn.heard = time.monotonic()
                 msgs.extend(peer.mav.parse_buffer(data) or ())
             if msgs:
                 received.append((peer, msgs))
             if conn.dead:
                 self._drop(peer)
         return received
+
+    def _evict_idle(self) -> bool:
+        """Close the longest-silent client if it has been silent IDLE_EVICT_S: connections that
+        never speak must not hold every slot for ever."""
+        peer, conn = min(self._conns.items(), key=lambda pc: pc[1].heard)
+        if time.monotonic() - conn.heard < IDLE_EVICT_S:
+            return False
+        log.warning("%s: closing %s, silent for %.0f s, to let a new client in", self.url,
+                    peer.name, time.monotonic() - conn.heard)
+        self._drop(peer)
+        return True
 
     def _drop(self, peer: Peer) -> None:
         conn = self._conns.pop(peer)
@@ -236,9 +257,8 @@ class Udp(Endpoint):
         super().__init__(address, make_codec)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            if address.scheme == "udpin":
-                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                self.sock.bind((address.host, address.port))
+            if address.scheme == "udpin":  # no SO_REUSEADDR: on Linux it lets two sims share
+                self.sock.bind((address.host, address.port))  # a UDP port, silently
             elif socket.gethostbyname(address.host).startswith("127."):
                 # replies come back to this socket: keep it off the network for a local peer
                 self.sock.bind((DEFAULT_HOST, 0))
@@ -273,6 +293,7 @@ class Udp(Endpoint):
 
     def poll(self, on_peer: Callable[[Peer], None]) -> list[tuple[Peer, list]]:
         received: dict[Peer, list] = {}
+        spent: dict[Peer, int] = {}
         for _ in range(_MAX_READS):
             try:
                 data, addr = self.sock.recvfrom(_RECV_BYTES)
@@ -288,13 +309,18 @@ class Udp(Endpoint):
             else:
                 peer = self._by_addr.get(addr)
                 if peer is None:
-                    if len(self.peers) >= MAX_PEERS:  # forget the longest-silent one
+                    if len(self.peers) >= MAX_PEERS:  # a slot only from a peer gone silent
                         oldest = min(self.peers, key=self._last_heard.__getitem__)
+                        if time.monotonic() - self._last_heard[oldest] < UDP_AGE_S:
+                            continue  # full of live peers: new source ports cannot evict them
                         self._forget(oldest)
                     peer = self._add(addr)
                     log.info("%s: client %s:%d", self.url, *addr)
                     on_peer(peer)
             self._last_heard[peer] = time.monotonic()
+            spent[peer] = spent.get(peer, 0) + len(data)
+            if spent[peer] > POLL_BYTES_PER_PEER:
+                continue  # over its share this poll: dropped, as a full radio link would
             msgs = peer.mav.parse_buffer(data)
             if msgs:
                 received.setdefault(peer, []).extend(msgs)
