@@ -20,7 +20,15 @@ from pathlib import Path
 from typing import Any
 
 from bee_sitl.config import option
-from bee_sitl.frames import DEFAULT_ENDPOINT, FlowFrame, GapCounter, encode_json, key, zenoh_config
+from bee_sitl.frames import (
+    DEFAULT_ENDPOINT,
+    FlowFrame,
+    GapCounter,
+    encode_json,
+    key,
+    parse_vehicle,
+    zenoh_config,
+)
 from bee_sitl.progress import interactive
 from bee_sitl.task import (
     OBS_CHANNELS,
@@ -32,7 +40,7 @@ from bee_sitl.task import (
     velocity_ned,
 )
 from vehicle.autopilot import DEFAULT_CLIENT_URL, Mode
-from vehicle.autopilot.link import signing_key
+from vehicle.autopilot.link import SignatureCheck, signing_key
 
 VELOCITY_ONLY = 0x0DC7  # ignore position, acceleration, yaw and yaw rate (ArduPilot docs)
 GUIDED = int(Mode.GUIDED)  # ArduCopter's custom mode number
@@ -50,7 +58,8 @@ class FlyConfig:
         "the autopilot (pymavlink connection string)"))
     tunnel: str = field(default="basic", metadata=option(
         "tunnel whose goal line and bounds end the flight"))
-    vehicle: str = field(default="1", metadata=option("Zenoh keys bee/<vehicle>/..."))
+    vehicle: str = field(default="1", metadata=option(
+        "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
     zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint of the frame publisher (repeatable)", repeat=True))
     signing_key: str | None = field(default=None, metadata=option(
@@ -109,6 +118,7 @@ class Link:
                            "running and talking MAVLink there?", EXIT_CONNECT)
         if signing_key:  # after the heartbeat: pymavlink rebuilds its codec on MAVLink 2
             self.conn.setup_signing(signing_key, sign_outgoing=True)
+            SignatureCheck(self.conn.mav)  # pymavlink's own check can be poisoned keylessly
         self.last_heartbeat = time.monotonic()
         self.armed = bool(hb.base_mode & 128)
         self.mode = hb.custom_mode
@@ -259,7 +269,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     want = (OBS_CHANNELS, cam["height"], cam["width"])
     height = world.flight_height if cfg.height is None else cfg.height
 
-    key_bytes = signing_key(cfg.signing_key) if cfg.signing_key else None
+    key_bytes = None if cfg.signing_key is None else signing_key(cfg.signing_key)
     link = Link(cfg.mavlink, signing_key=key_bytes)
     frames: queue.Queue[FlowFrame] = queue.Queue()
     session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect)))
