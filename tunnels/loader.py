@@ -1,7 +1,10 @@
 """Load and validate tunnel files (TOML).
 
 Every problem raises :class:`TunnelError` with one line: the file, the field and what to do,
-so a researcher editing a tunnel by hand sees at once what is wrong and where.
+so a researcher editing a tunnel by hand sees at once what is wrong and where. Files may be
+hostile: sizes and counts are checked against the limits in :mod:`tunnels.fields` before any
+heavy work, and the geometric checks (:mod:`tunnels.checks`) are O(n log n), so a bad file
+fails in milliseconds with one line, never a traceback or a hang.
 """
 
 from __future__ import annotations
@@ -12,6 +15,16 @@ from typing import Any
 
 import numpy as np
 
+from . import checks
+from .fields import (
+    MAX_BAFFLE_VERTICES,
+    MAX_BAFFLES,
+    MAX_COLUMNS,
+    MAX_FILE_BYTES,
+    MIN_DIAMETER,
+    Fields,
+    one_line,
+)
 from .model import Column, SpawnRegion, Tunnel, TunnelError
 
 TUNNEL_DIR = Path(__file__).resolve().parent
@@ -46,8 +59,12 @@ def resolve(name_or_path: str | Path) -> Path:
     s = str(name_or_path)
     p = Path(s)
     if p.suffix == ".toml" or p.exists() or "/" in s:
+        if p.is_dir():
+            raise TunnelError(one_line(f"{s}: is a directory, not a tunnel file; "
+                                       "give a .toml file"))
         if not p.is_file():
-            raise TunnelError(f"{s}: no such tunnel file; give a path to a .toml file or a name")
+            raise TunnelError(one_line(f"{s}: no such tunnel file; give a path to a .toml "
+                                       "file or a name"))
         return p
     if (TUNNEL_DIR / f"{s}.toml").is_file():
         return TUNNEL_DIR / f"{s}.toml"
@@ -57,24 +74,56 @@ def resolve(name_or_path: str | Path) -> Path:
             if index == int(s):
                 return TUNNEL_DIR / f"{name}.toml"
     names = ", ".join(name for _, name in shipped)
-    raise TunnelError(f"{s}: unknown tunnel; choose one of {names} or give a path")
+    raise TunnelError(one_line(f"{s}: unknown tunnel; choose one of {names} or give a path"))
 
 
 def load(name_or_path: str | Path) -> Tunnel:
     """Load a tunnel by name ("basic"), paper index ("1") or path, validated."""
     path = resolve(name_or_path)
+    return from_dict(_parse(path), source=path)
+
+
+def _parse(path: Path) -> dict[str, Any]:
+    """The file's TOML, size-checked and decoded, every failure of the parser as one line."""
     try:
         with path.open("rb") as fh:
-            data = tomllib.load(fh)
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise TunnelError(f"{path}: cannot read ({exc.strerror or exc}); check the path "
+                          "and its permissions") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise TunnelError(f"{path}: larger than the limit of {MAX_FILE_BYTES} bytes; "
+                          "a tunnel file should be far smaller") from None
+    if not raw.strip():
+        raise TunnelError(f"{path}: empty file; write a tunnel (see tunnels/basic.toml)")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise TunnelError(f"{path}: not UTF-8 (bad byte at offset {exc.start}); "
+                          "save the file as UTF-8") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise TunnelError(f"{path}: not valid TOML ({exc}); fix the syntax") from None
-    return from_dict(data, source=path)
+        problem = f"not valid TOML ({exc}); fix the syntax"
+    except RecursionError:
+        problem = "not valid TOML (arrays or tables nested too deeply); flatten them"
+    except (ValueError, MemoryError) as exc:  # e.g. an integer with more than 4300 digits
+        problem = f"not valid TOML ({str(exc)[:120]}); fix the value"
+    raise TunnelError(one_line(f"{path}: {problem}"))
 
 
 def from_dict(data: dict[str, Any], source: Path | str | None = None) -> Tunnel:
     """Build a validated :class:`Tunnel` from the TOML structure (also used by the generator)."""
-    v = _Validator(str(source) if source is not None else f"tunnel {data.get('name', '?')!r}")
+    if not isinstance(data, dict):
+        raise TunnelError(f"{source or 'tunnel'}: must be a table of fields, "
+                          f"got {type(data).__name__}")
+    name = data.get("name")
+    label = name if isinstance(name, str) and len(name) <= 80 else "?"
+    v = Fields(str(source) if source is not None else f"tunnel {label!r}")
     v.keys(data, _TOP, "", _REQUIRED_TOP)
+    name = v.string(data, "name", required=True)
+    description = v.string(data, "description", required=False)
+    index = v.index(data)
     geo = v.table(data, "geometry")
     v.keys(geo, _GEOMETRY, "geometry", tuple(sorted(_GEOMETRY)))
     wall_height = v.positive(geo, "wall_height", "geometry")
@@ -101,31 +150,8 @@ def from_dict(data: dict[str, Any], source: Path | str | None = None) -> Tunnel:
         v.fail("geometry.goal_x", f"{goal_x} is not between the walls' ends "
                f"{port[0, 0]:g} and {port[-1, 0]:g}")
 
-    columns = []
-    for k, c in enumerate(v.array_of_tables(data, "columns")):
-        where = f"columns[{k}]"
-        v.keys(c, _COLUMN, where, _REQUIRED_COLUMN)
-        col = Column(
-            x=v.number(c, "x", where), y=v.number(c, "y", where),
-            dx=v.positive(c, "dx", where), dy=v.positive(c, "dy", where),
-            height=v.positive(c, "height", where) if "height" in c else wall_height,
-        )
-        py, sy = (float(w) for w in _wall_y(port, stbd, col.x))
-        if not (port[0, 0] <= col.x <= port[-1, 0] and py < col.y < sy):
-            v.fail(where, f"column centre ({col.x:g}, {col.y:g}) is outside the walls "
-                   f"(y {py:g} .. {sy:g} at x = {col.x:g}); move it between the walls")
-        for j, other in enumerate(columns):
-            if _ellipses_overlap(col, other):
-                v.fail(where, f"column at ({col.x:g}, {col.y:g}) overlaps columns[{j}] at "
-                       f"({other.x:g}, {other.y:g}); move them apart or merge them")
-        columns.append(col)
-
-    baffles = []
-    for k, b in enumerate(v.array_of_tables(data, "baffles")):
-        where = f"baffles[{k}]"
-        v.keys(b, _BAFFLE, where, ("vertices",))
-        poly = v.points(b, "vertices", where, minimum=3)
-        baffles.append(poly)
+    columns, cols = _columns(v, data, port, stbd, wall_height)
+    baffles = _baffles(v, data)
 
     spawn_t = v.table(data, "spawn")
     v.keys(spawn_t, _SPAWN, "spawn", ("train", "test"))
@@ -135,19 +161,16 @@ def from_dict(data: dict[str, Any], source: Path | str | None = None) -> Tunnel:
         r = v.table(spawn_t, which, "spawn")
         v.keys(r, _REGION, where, ("x", "y"))
         region = SpawnRegion(x=v.interval(r, "x", where), y=v.interval(r, "y", where))
-        problem = _spawn_problem(region, port, stbd, columns, baffles)
+        problem = checks.spawn_problem(region, port, stbd, cols, baffles)
         if problem:
             v.fail(where, f"{problem}; move the spawn region into free space")
         spawn[which] = region
-
-    name = data["name"]
-    if not isinstance(name, str) or not name:
-        v.fail("name", "must be a non-empty string")
-    index = data.get("index")
-    if index is not None and not isinstance(index, int):
-        v.fail("index", f"must be an integer, got {index!r}")
+    if baffles:
+        problem = checks.passage_problem(port, stbd, baffles, spawn, goal_x)
+        if problem:
+            v.fail("baffles", f"{problem}; shrink or move the baffles to leave a gap")
     return Tunnel(
-        name=name, index=index, description=str(data.get("description", "")),
+        name=name, index=index, description=description,
         wall_height=wall_height, flight_height=flight_height, goal_x=goal_x,
         bounds_x=bounds, port=port, starboard=stbd, columns=tuple(columns),
         baffles=tuple(baffles), spawn=spawn,
@@ -155,133 +178,51 @@ def from_dict(data: dict[str, Any], source: Path | str | None = None) -> Tunnel:
     )
 
 
-def _wall_y(port: np.ndarray, stbd: np.ndarray, x: float) -> tuple[float, float]:
-    return np.interp(x, port[:, 0], port[:, 1]), np.interp(x, stbd[:, 0], stbd[:, 1])
+def _columns(v: Fields, data: dict, port: np.ndarray, stbd: np.ndarray,
+             wall_height: float) -> tuple[list[Column], np.ndarray]:
+    """The columns, each field checked, then between the walls and apart (k-d tree)."""
+    columns = []
+    for k, c in enumerate(v.array_of_tables(data, "columns", MAX_COLUMNS)):
+        where = f"columns[{k}]"
+        v.keys(c, _COLUMN, where, _REQUIRED_COLUMN)
+        columns.append(Column(
+            x=v.number(c, "x", where), y=v.number(c, "y", where),
+            dx=v.positive(c, "dx", where, MIN_DIAMETER),
+            dy=v.positive(c, "dy", where, MIN_DIAMETER),
+            height=v.positive(c, "height", where) if "height" in c else wall_height,
+        ))
+    cols = np.array([(c.x, c.y, c.dx, c.dy) for c in columns], dtype=np.float64).reshape(-1, 4)
+    k = checks.columns_outside_walls(cols, port, stbd)
+    if k is not None:
+        col = columns[k]
+        py, sy = (float(np.interp(col.x, w[:, 0], w[:, 1])) for w in (port, stbd))
+        v.fail(f"columns[{k}]", f"column centre ({col.x:g}, {col.y:g}) is outside the walls "
+               f"(y {py:g} .. {sy:g} at x = {col.x:g}); move it between the walls")
+    try:
+        pair = checks.first_overlap(cols)
+    except OverflowError:
+        v.fail("columns", f"more than {checks.MAX_NEAR_PAIRS} pairs of columns close to each "
+               "other; use fewer or less elongated columns")
+    if pair is not None:
+        k, j = pair
+        v.fail(f"columns[{k}]", f"column at ({columns[k].x:g}, {columns[k].y:g}) overlaps "
+               f"columns[{j}] at ({columns[j].x:g}, {columns[j].y:g}); move them apart or "
+               "merge them")
+    return columns, cols
 
 
-def _ellipses_overlap(a: Column, b: Column, samples: int = 720) -> bool:
-    """True if the two columns' footprints intersect (boundary sampled both ways)."""
-    th = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
-    for p, q in ((a, b), (b, a)):
-        x = p.x + 0.5 * p.dx * np.cos(th)
-        y = p.y + 0.5 * p.dy * np.sin(th)
-        if np.any(((x - q.x) / (0.5 * q.dx)) ** 2 + ((y - q.y) / (0.5 * q.dy)) ** 2 <= 1.0):
-            return True
-    # one inside the other without boundary contact
-    return ((a.x - b.x) / (0.5 * b.dx)) ** 2 + ((a.y - b.y) / (0.5 * b.dy)) ** 2 < 1.0
-
-
-def _rect_hits_ellipse(r: SpawnRegion, c: Column) -> bool:
-    """Exact: scale so the ellipse is the unit circle, then nearest point of the rectangle."""
-    ax, ay = 0.5 * c.dx, 0.5 * c.dy
-    nx = (np.clip(c.x, *r.x) - c.x) / ax
-    ny = (np.clip(c.y, *r.y) - c.y) / ay
-    return nx * nx + ny * ny <= 1.0
-
-
-def _point_in_polygon(x: np.ndarray, y: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    inside = np.zeros(np.shape(x), dtype=bool)
-    n = len(poly)
-    for i in range(n):
-        (x1, y1), (x2, y2) = poly[i], poly[(i + 1) % n]
-        crosses = (y1 > y) != (y2 > y)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xc = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
-        inside ^= crosses & (x < xc)
-    return inside
-
-
-def _spawn_problem(r: SpawnRegion, port, stbd, columns, baffles) -> str | None:
-    gx, gy = np.meshgrid(np.linspace(*r.x, 41), np.linspace(*r.y, 41))
-    py, sy = _wall_y(port, stbd, gx)
-    if np.any(gy <= py) or np.any(gy >= sy) or r.x[0] < port[0, 0] or r.x[1] > port[-1, 0]:
-        return f"region x {r.x}, y {r.y} reaches outside the walls"
-    for k, c in enumerate(columns):
-        if _rect_hits_ellipse(r, c):
-            return f"region x {r.x}, y {r.y} lies inside columns[{k}]"
-    for k, poly in enumerate(baffles):
-        corners_in = np.any(_point_in_polygon(gx, gy, poly))
-        verts_in = np.any((poly[:, 0] >= r.x[0]) & (poly[:, 0] <= r.x[1])
-                          & (poly[:, 1] >= r.y[0]) & (poly[:, 1] <= r.y[1]))
-        if corners_in or verts_in:
-            return f"region x {r.x}, y {r.y} lies inside baffles[{k}]"
-    return None
-
-
-class _Validator:
-    """Small helpers that each check one field and fail with file + field + fix."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-
-    def fail(self, field: str, problem: str) -> None:
-        raise TunnelError(f"{self.source}: {field}: {problem}")
-
-    def keys(self, table: dict, allowed: set[str], where: str, required: tuple[str, ...]) -> None:
-        prefix = f"{where}." if where else ""
-        for key in table:
-            if key not in allowed:
-                self.fail(f"{prefix}{key}",
-                          f"unknown key; expected one of {', '.join(sorted(allowed))}")
-        for key in required:
-            if key not in table:
-                self.fail(f"{prefix}{key}", "missing field; add it")
-
-    def table(self, data: dict, key: str, where: str = "") -> dict:
-        value = data.get(key)
-        field = f"{where}.{key}" if where else key
-        if value is None:
-            self.fail(field, "missing field; add it")
-        if not isinstance(value, dict):
-            self.fail(field, f"must be a table, got {type(value).__name__}")
-        return value
-
-    def array_of_tables(self, data: dict, key: str) -> list[dict]:
-        value = data.get(key, [])
-        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            self.fail(key, f"must be an array of tables ([[{key}]])")
-        return value
-
-    def number(self, table: dict, key: str, where: str) -> float:
-        value = table.get(key)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            self.fail(f"{where}.{key}", f"must be a number, got {value!r}")
-        if not np.isfinite(value):
-            self.fail(f"{where}.{key}", f"must be finite, got {value!r}")
-        return float(value)
-
-    def positive(self, table: dict, key: str, where: str) -> float:
-        value = self.number(table, key, where)
-        if value <= 0:
-            self.fail(f"{where}.{key}", f"must be positive, got {value:g}")
-        return value
-
-    def interval(self, table: dict, key: str, where: str) -> tuple[float, float]:
-        value = table.get(key)
-        field = f"{where}.{key}"
-        if (not isinstance(value, list) or len(value) != 2
-                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
-            self.fail(field, f"must be [low, high], got {value!r}")
-        lo, hi = float(value[0]), float(value[1])
-        if not lo < hi:
-            self.fail(field, f"low {lo:g} must be below high {hi:g}")
-        return lo, hi
-
-    def points(self, table: dict, key: str, where: str, minimum: int) -> np.ndarray:
-        value = table.get(key)
-        field = f"{where}.{key}"
-        try:
-            arr = np.array(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            arr = np.empty((0,))
-        if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < minimum:
-            self.fail(field, f"must be a list of at least {minimum} [x, y] points")
-        if not np.all(np.isfinite(arr)):
-            self.fail(field, "points must be finite")
-        return arr
-
-    def polyline(self, table: dict, key: str, where: str) -> np.ndarray:
-        arr = self.points(table, key, where, minimum=2)
-        if np.any(np.diff(arr[:, 0]) <= 0):
-            self.fail(f"{where}.{key}", "x must increase strictly from one vertex to the next")
-        return arr
+def _baffles(v: Fields, data: dict) -> list[np.ndarray]:
+    """The baffles' polygons, counted against the limits before they are read."""
+    tables = v.array_of_tables(data, "baffles", MAX_BAFFLES)
+    baffles: list[np.ndarray] = []
+    left = MAX_BAFFLE_VERTICES
+    for k, b in enumerate(tables):
+        where = f"baffles[{k}]"
+        v.keys(b, _BAFFLE, where, ("vertices",))
+        poly = v.points(b.get("vertices"), f"{where}.vertices", 3, max(left, 3))
+        left -= len(poly)
+        if left < 0:
+            v.fail("baffles", f"more than {MAX_BAFFLE_VERTICES} vertices over all baffles; "
+                   "simplify them")
+        baffles.append(poly)
+    return baffles
