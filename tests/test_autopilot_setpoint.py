@@ -107,6 +107,25 @@ def test_a_speed_above_1000_m_s_is_rejected():
     assert sp(msg(1.0, vz=5000.0, z=-1.0, mask=Z_ONLY_VZ_IGNORED)).vel == (1.0, 0.0)
 
 
+def test_a_height_above_1000_m_is_rejected():
+    # LOCAL_NED z = -1e30: 1e30 m up (finite, and a float32 on the wire)
+    assert parse(msg(z=-1e30, mask=VEL_Z), **FACTS) == Rejection("height 1e+30 m above 1000 m")
+    # offset: 1.5 m up, 998.6 m further up = 1000.1 m
+    assert parse(msg(z=-998.6, mask=VEL_Z, frame=M.MAV_FRAME_LOCAL_OFFSET_NED), **FACTS) == \
+        Rejection("height 1e+03 m above 1000 m")
+    assert sp(msg(z=-1000.0, mask=VEL_Z)).height == 1000.0  # the limit itself passes
+    assert sp(msg(1.0, z=-1e30)).vel == (1.0, 0.0)  # z ignored: not checked
+
+
+def test_a_yaw_rate_above_1080_deg_s_is_rejected():
+    # 1080 deg/s = 6 pi rad/s = 18.85 rad/s, ATC_RATE_Y_MAX's top
+    for rate in (1e30, -1e30, 18.9, -18.9):
+        assert parse(msg(yaw_rate=rate, mask=VEL_YAW_RATE), **FACTS) == \
+            Rejection("yaw rate above 1080 deg/s")
+    assert sp(msg(yaw_rate=18.8, mask=VEL_YAW_RATE)).yaw_rate == 18.8
+    assert sp(msg(1.0, yaw_rate=1e30)).vel == (1.0, 0.0)  # yaw rate ignored: not checked
+
+
 def test_force_targets_are_dropped_without_a_word():
     force = (VEL & ~0x1C0) | FORCE  # accelerations used, as forces
     assert parse(msg(1.0, mask=force), **FACTS) is None

@@ -1,21 +1,28 @@
 """Flight-controller parameters: read ArduPilot ``.parm`` files and convert them to SI.
 
-The parameter *values* are data (``vehicle/airframe/params/quad450.parm``). This module holds what
-code needs to use them: for every known name its ArduPilot unit, the factor that turns it
-into SI, and the JSBSim property of the flight-control system that receives the SI value
-(``None`` for parameters the Python supervisor uses itself). Keeping ArduPilot's names and
-units at the boundary means a ground station, or an ArduCopter ``.parm`` file, means the same
-thing here as on a real autopilot; converting once here means the controller only sees SI.
+The parameter *values* are data (``vehicle/airframe/params/quad450.parm``), and so are their
+allowed *ranges* (``vehicle/airframe/params/ranges.csv``, each line citing the ArduPilot file
+it comes from, or why we chose it). This module holds what code needs to use them: for every
+known name its ArduPilot unit, the factor that turns it into SI, and the JSBSim property of
+the flight-control system that receives the SI value (``None`` for parameters the Python
+supervisor uses itself). A value outside its range is refused, whether it comes from a file
+or a ground station: an unbounded gain or speed can flip, crash or strand the vehicle.
+Keeping ArduPilot's names and units at the boundary means a ground station, or an
+ArduCopter ``.parm`` file, means the same thing here as on a real autopilot; converting once
+here means the controller only sees SI.
 """
 
 from __future__ import annotations
 
+import csv
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 PARAMS_DIR = Path(__file__).resolve().parent / "params"
 DEFAULT_PARAM_FILE = PARAMS_DIR / "quad450.parm"
+RANGES_FILE = PARAMS_DIR / "ranges.csv"
 DEFAULT_AIRFRAME = DEFAULT_PARAM_FILE.stem  # the parameter set a vehicle is built with
 
 
@@ -84,13 +91,73 @@ SPECS: dict[str, ParamSpec] = {
 }
 
 
-def parse_parm(text: str, source: str = "<string>") -> dict[str, float]:
-    """Parse ArduPilot ``.parm`` text: ``NAME VALUE`` or ``NAME,VALUE`` per line, ``#`` comments.
+@dataclass(frozen=True, slots=True)
+class Range:
+    """The values one parameter may take: ``lo <= v <= hi`` and, if ``values`` is not empty,
+    one of them (ArduPilot's @Values). ``source`` says where the bounds come from."""
 
-    Unknown names are an error rather than ignored: a misspelt gain would otherwise silently
-    leave the default in place.
+    lo: float
+    hi: float
+    values: tuple[float, ...] = ()
+    source: str = ""
+
+    def admits(self, value: float) -> bool:
+        """True for a value inside the range (never for NaN)."""
+        return self.lo <= value <= self.hi and (not self.values or value in self.values)
+
+    def describe(self) -> str:
+        """Short, for a 50-character STATUSTEXT: ``0.01..0.5`` or ``0/1``."""
+        if not self.values:
+            return f"{self.lo:g}..{self.hi:g}"
+        runs: list[list[float]] = []  # consecutive integers as "a..b": "0/3..32"
+        for v in sorted(self.values):
+            if runs and v == runs[-1][1] + 1 and v.is_integer():
+                runs[-1][1] = v
+            else:
+                runs.append([v, v])
+        return "/".join(f"{a:g}" if a == b else f"{a:g}{'/' if b == a + 1 else '..'}{b:g}"
+                        for a, b in runs)
+
+
+def read_ranges(path: Path, known: Iterable[str]) -> dict[str, Range]:
+    """Read a ranges table (``name,min,max,values,source``; ``#`` lines are comments).
+
+    Every name in ``known`` must have a line and every line a known name: a parameter without
+    a range is exactly the hole the table closes, so a gap is an error, not a default.
     """
-    values: dict[str, float] = {}
+    known = set(known)
+    rows = [line for line in path.read_text().splitlines() if not line.startswith("#")]
+    ranges: dict[str, Range] = {}
+    for row in csv.DictReader(rows):
+        name = row["name"].strip().upper()
+        where = f"{path}: {name}"
+        if name not in known or name in ranges:
+            raise ValueError(f"{where}: unknown or repeated parameter")
+        rng = Range(float(row["min"]), float(row["max"]),
+                    tuple(float(v) for v in (row["values"] or "").split()),
+                    (row["source"] or "").strip())
+        if not (rng.lo <= rng.hi and rng.source) or any(not rng.admits(v) for v in rng.values):
+            raise ValueError(f"{where}: needs min <= max, values inside them, and a source")
+        ranges[name] = rng
+    missing = known - set(ranges)
+    if missing:
+        raise ValueError(f"{path}: no range for {sorted(missing)}")
+    return ranges
+
+
+RANGES: dict[str, Range] = read_ranges(RANGES_FILE, SPECS)
+
+
+def check_range(name: str, value: float) -> None:
+    """Raise ValueError if ``value`` is outside ``name``'s range; the message starts with the
+    name and fits a STATUSTEXT after "Param write denied: "."""
+    rng = RANGES[name]
+    if not rng.admits(value):
+        raise ValueError(f"{name} not in {rng.describe()}")
+
+
+def _parm_lines(text: str, source: str) -> Iterator[tuple[int, str, float]]:
+    """``(line number, NAME, value)`` of each setting in ``.parm`` text, syntax checked."""
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()
         if not line:
@@ -102,9 +169,30 @@ def parse_parm(text: str, source: str = "<string>") -> dict[str, float]:
         if name not in SPECS:
             raise ValueError(f"{source}:{lineno}: unknown parameter {name!r}")
         try:
-            values[name] = float(value)
+            number = float(value)
         except ValueError:
             raise ValueError(f"{source}:{lineno}: {name} value {value!r} is not a number") from None
+        yield lineno, name, number
+
+
+def parse_parm(text: str, source: str = "<string>") -> dict[str, float]:
+    """Parse ArduPilot ``.parm`` text: ``NAME VALUE`` or ``NAME,VALUE`` per line, ``#`` comments.
+
+    Unknown names are an error rather than ignored: a misspelt gain would otherwise silently
+    leave the default in place. Syntax only: :func:`load_params` also checks the ranges.
+    """
+    return {name: value for _, name, value in _parm_lines(text, source)}
+
+
+def _read_checked(path: Path) -> dict[str, float]:
+    """A ``.parm`` file's settings, each inside its range; an error names the line."""
+    values: dict[str, float] = {}
+    for lineno, name, value in _parm_lines(path.read_text(), str(path)):
+        rng = RANGES[name]
+        if not rng.admits(value):
+            raise ValueError(f"{path}:{lineno}: {name} {value:g} outside {rng.describe()} "
+                             f"({rng.source})")
+        values[name] = value
     return values
 
 
@@ -129,13 +217,13 @@ def load_params(path: str | Path | None = None) -> dict[str, float]:
     The default file defines every parameter; a user file only needs the ones it changes.
     Values are in ArduPilot units, as written; use :func:`to_si` to convert.
     """
-    params = parse_parm(DEFAULT_PARAM_FILE.read_text(), str(DEFAULT_PARAM_FILE))
+    params = _read_checked(DEFAULT_PARAM_FILE)
     missing = set(SPECS) - set(params)
     if missing:
         raise ValueError(f"{DEFAULT_PARAM_FILE}: missing parameters {sorted(missing)}")
     path = None if path is None else param_file(path)
     if path is not None and Path(path).resolve() != DEFAULT_PARAM_FILE:
-        params.update(parse_parm(Path(path).read_text(), str(path)))
+        params.update(_read_checked(Path(path)))
     return params
 
 
@@ -145,20 +233,16 @@ def to_si(name: str, value: float) -> float:
 
 
 def validate(params: dict[str, float]) -> None:
-    """Reject values that cannot fly, with a message that names the parameter."""
+    """Reject values that cannot fly, with a message that names the parameter: each outside
+    its range (ranges.csv), then the combinations no single range can express."""
+    for name, value in params.items():
+        check_range(name, value)
     rate = params["SIM_RATE_HZ"]
-    if rate < 250:
-        raise ValueError(f"SIM_RATE_HZ={rate}: the physics must run at >= 250 Hz")
     ratio = params["BEE_CTRL_PERIOD"] * rate
     if ratio < 1 or abs(ratio - round(ratio)) > 1e-6:
         raise ValueError(
             f"BEE_CTRL_PERIOD={params['BEE_CTRL_PERIOD']} s is not a multiple of the physics "
             f"step 1/SIM_RATE_HZ={1.0 / rate:.6g} s"
         )
-    if not 0.0 < params["ANGLE_MAX"] <= 8000:
-        raise ValueError(f"ANGLE_MAX={params['ANGLE_MAX']} cdeg must be in (0, 8000]")
-    if not 0.1 <= params["GUID_TIMEOUT"] <= 5.0:
-        raise ValueError(f"GUID_TIMEOUT={params['GUID_TIMEOUT']} s must be in [0.1, 5] "
-                         "(ArduCopter's range)")
     if not 0.0 <= params["MOT_SPIN_ARM"] <= params["MOT_SPIN_MIN"] < params["MOT_THST_HOVER"] < 1:
         raise ValueError("need 0 <= MOT_SPIN_ARM <= MOT_SPIN_MIN < MOT_THST_HOVER < 1")

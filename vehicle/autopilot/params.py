@@ -14,19 +14,23 @@ Each parameter carries the MAV_PARAM_TYPE ArduPilot declares it with (QGroundCon
 edits a parameter by its type); values travel as floats, as ArduPilot sends them, and a write
 to an integer parameter is converted as ArduPilot's ``AP_Param::set_float`` converts it.
 PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET are answered as ArduPilot answers them (a
-refused write said in a STATUSTEXT and answered with the value that stays).
+refused write said in a STATUSTEXT and answered with the value that stays). Unlike ArduPilot,
+which documents @Range but does not enforce it, a write outside a parameter's range (the
+airframe's ``params/ranges.csv``, the autopilot file's RANGE column) is refused that way too.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from vehicle.airframe.params import Range
 from vehicle.airframe.quadrotor import Quadrotor
 from vehicle.autopilot import streams
 from vehicle.autopilot.endpoints import Peer
@@ -56,25 +60,49 @@ class Spec:
     type: int  # MAV_PARAM_TYPE
     acts: bool  # False: inert, stored and reported only
     meaning: str
+    range: Range | None = None  # None: only the type's bounds
+
+
+_NOTE = re.compile(r"\s*(int8|int16|int32|float)\s+(acts|inert)"
+                   r"(?:\s+(\S+)\s+\(([^)]+)\))?:?\s*(.*)$")
+
+
+def parse_range(token: str, source: str) -> Range:
+    """``lo..hi`` (a plain range) or ``/``-separated values and integer runs (``0/3..32``)."""
+    items = token.split("/")
+    if len(items) == 1 and ".." in token:
+        lo, hi = (float(x) for x in token.split(".."))
+        return Range(lo, hi, (), source)
+    values: list[float] = []
+    for item in items:
+        lo, _, hi = item.partition("..")
+        values += [float(v) for v in range(int(lo), int(hi) + 1)] if hi else [float(lo)]
+    return Range(min(values), max(values), tuple(values), source)
 
 
 def load(path: Path = AUTOPILOT_FILE) -> dict[str, Spec]:
-    """Parse the autopilot's .parm: ``NAME VALUE  # TYPE ROLE: meaning`` per line."""
+    """Parse the autopilot's .parm: ``NAME VALUE  # TYPE ROLE [RANGE (SOURCE)]: meaning``."""
     specs: dict[str, Spec] = {}
     for lineno, raw in enumerate(path.read_text().splitlines(), start=1):
         line, _, comment = raw.partition("#")
         if not line.strip():
             continue
         where = f"{path}:{lineno}"
-        fields, notes = line.split(), comment.split(None, 2)
-        if len(fields) != 2 or len(notes) < 2 or notes[0] not in TYPES \
-                or notes[1].rstrip(":") not in ("acts", "inert"):
+        fields, note = line.split(), _NOTE.match(comment)
+        if len(fields) != 2 or note is None:
             raise ValueError(f"{where}: expected 'NAME VALUE  # TYPE acts|inert: meaning'")
         name = fields[0].upper()
         if name in specs:
             raise ValueError(f"{where}: {name} given twice")
-        specs[name] = Spec(float(fields[1]), TYPES[notes[0]], notes[1].rstrip(":") == "acts",
-                           notes[2] if len(notes) > 2 else "")
+        kind, role, token, source, meaning = note.groups()
+        try:
+            rng = parse_range(token, source) if token else None
+        except ValueError:
+            raise ValueError(f"{where}: range {token!r} is not 'lo..hi' or 'a/b..c'") from None
+        spec = Spec(float(fields[1]), TYPES[kind], role == "acts", meaning, rng)
+        if rng is not None and not rng.admits(spec.default):
+            raise ValueError(f"{where}: {name} {spec.default:g} outside {rng.describe()}")
+        specs[name] = spec
     return specs
 
 
@@ -136,6 +164,9 @@ class Store:
             raise ValueError(f"{name} value {value} is not a number")
         value = as_type(value, self.type_of(name))
         if name in self.values:
+            rng = self.specs[name].range
+            if rng is not None and not rng.admits(value):
+                raise ValueError(f"{name} not in {rng.describe()}")
             self.values[name] = value
         elif name in self.quad.params:
             self.quad.set_param(name, value)  # the airframe checks and applies its own

@@ -15,6 +15,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 M = mavlink
 
 MAX_SPEED = 1000.0  # m/s, ArduCopter's sane_vel_or_acc_vector limit
+# Bounds ArduCopter's GUIDED does not check but we do, so a finite absurdity (1e30) is refused
+# like a NaN rather than flown: ATC_RATE_Y_MAX's top (AC_AttitudeControl.cpp @Range 0 1080
+# deg/s), and a height no tunnel or flight here comes near (the floats stay exact to mm).
+MAX_YAW_RATE = math.radians(1080.0)  # rad/s
+MAX_HEIGHT = 1000.0  # m above the floor
 
 # type_mask bits (MAVLink POSITION_TARGET_TYPEMASK): a set bit means "ignore this field".
 POS = 0x007
@@ -80,6 +85,8 @@ def parse(msg: mavlink.MAVLink_set_position_target_local_ned_message, yaw: float
         return Rejection("not a finite number")
     if max(abs(msg.vx), abs(msg.vy), abs(msg.vz) if use_vz else 0.0) > MAX_SPEED:
         return Rejection(f"speed above {MAX_SPEED:g} m/s")
+    if use_rate and abs(msg.yaw_rate) > MAX_YAW_RATE:
+        return Rejection(f"yaw rate above {math.degrees(MAX_YAW_RATE):g} deg/s")
     vx, vy = float(msg.vx), float(msg.vy)
     body = frame in BODY_FRAMES
     if body:  # ArduCopter rotates body-frame targets by the vehicle's current yaw
@@ -93,6 +100,8 @@ def parse(msg: mavlink.MAVLink_set_position_target_local_ned_message, yaw: float
         target_height = -float(msg.z) if local else height - float(msg.z)
         if target_height < 0.0:
             return Rejection(f"height {target_height:.2f} m below the floor")
+        if target_height > MAX_HEIGHT:
+            return Rejection(f"height {target_height:.3g} m above {MAX_HEIGHT:g} m")
     elif use_vz:
         climb = min(max(-float(msg.vz), -speed_down), speed_up)
     target_yaw = None
