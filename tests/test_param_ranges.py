@@ -24,7 +24,9 @@ M = mavutil.mavlink
 
 
 @pytest.fixture
-def session():
+def session(monkeypatch):
+    # each refusal's STATUSTEXT, not one a second (the flood limit, tested in test_fuzz.py)
+    monkeypatch.setattr("vehicle.autopilot.core.TEXT_REPEAT_S", 0.0)
     ap = Autopilot(Quadrotor(), url="tcpin:127.0.0.1:0")
     s = connect(ap)
     yield s

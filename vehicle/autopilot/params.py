@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -186,14 +187,26 @@ def _value(name: str, value: float, param_type: int, index: int,
     return M.MAVLink_param_value_message(name.encode("ascii"), value, param_type, count, index)
 
 
+LIST_REPEAT_S = 1.0  # wall s: a peer's PARAM_REQUEST_LIST within this of its last is dropped
+
+
 def handle(msg: mavlink.MAVLink_message, peer: Peer, store: Store,
-           say: Callable[[int, str], None],
+           say: Callable[..., None],
            broadcast: Callable[[mavlink.MAVLink_message], None]) -> None:
     """One PARAM_* message (already known to be for us), answered as ArduPilot does.
 
-    ``say(severity, text)`` sends a STATUSTEXT; ``broadcast`` sends to every peer (a value
-    that changed is news to every ground station, not just the one that wrote it).
+    ``say(severity, text, key=...)`` sends a STATUSTEXT, at most once a second per key, so a
+    flood of bad writes cannot flood the other peers with its warnings; ``broadcast`` sends to
+    every peer (a value that changed is news to every ground station, not just the writer).
+    A list request answers with every parameter at once, so repeats are bounded: ArduPilot
+    restarts a list in progress rather than sending one more per request.
     """
+    kind = msg.get_type()
+    if kind == "PARAM_REQUEST_LIST":  # the repeat check first: it is what a flood hits
+        now = time.monotonic()
+        if now - float(peer.data.get("param_list_wall", -math.inf)) < LIST_REPEAT_S:
+            return
+        peer.data["param_list_wall"] = now
     listing = store.entries()
     index = {name: i for i, (name, _, _) in enumerate(listing)}
     count = len(listing)
@@ -202,7 +215,6 @@ def handle(msg: mavlink.MAVLink_message, peer: Peer, store: Store,
         i = index[name]
         return _value(name, store.get(name), listing[i][2], i, count)
 
-    kind = msg.get_type()
     if kind == "PARAM_REQUEST_LIST":
         for i, (name, value, param_type) in enumerate(listing):
             peer.send(_value(name, value, param_type, i, count))
@@ -210,25 +222,27 @@ def handle(msg: mavlink.MAVLink_message, peer: Peer, store: Store,
     if kind == "PARAM_REQUEST_READ":
         if msg.param_index >= 0:
             if msg.param_index >= count:
-                say(M.MAV_SEVERITY_WARNING, f"Unknown parameter index {msg.param_index}")
+                say(M.MAV_SEVERITY_WARNING, f"Unknown parameter index {msg.param_index}",
+                    key="param-unknown")
                 return
             name = listing[msg.param_index][0]
         else:
             name = msg.param_id.upper()
             if name not in index:
-                say(M.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
+                say(M.MAV_SEVERITY_WARNING, f"Unknown parameter {name}", key="param-unknown")
                 return
         peer.send(value_of(name))
         return
     name = msg.param_id.upper()  # PARAM_SET
     if name not in index:
-        say(M.MAV_SEVERITY_WARNING, f"Param write failed: unknown {name}")
+        say(M.MAV_SEVERITY_WARNING, f"Param write failed: unknown {name}",
+            key="param-unknown")
         return
     try:
         store.set(name, float(msg.param_value))
     except (ValueError, KeyError) as e:
         # ArduPilot: refuse, say why, and send the value that stays
-        say(M.MAV_SEVERITY_WARNING, f"Param write denied: {e}")
+        say(M.MAV_SEVERITY_WARNING, f"Param write denied: {e}", key="param-denied:" + name)
         peer.send(value_of(name))
         return
     log.info("parameter %s = %g", name, store.get(name))
