@@ -13,6 +13,7 @@ import json
 import re
 import struct
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -78,16 +79,64 @@ def encode_json(message: dict[str, Any]) -> bytes:
     return json.dumps(message, separators=(",", ":")).encode()
 
 
-def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = None) -> Any:
+def _zenoh_why(exc: Exception) -> str:
+    """Zenoh's error as one line, without the Rust source location it appends."""
+    text = " ".join(str(exc).split())
+    return re.sub(r" at \S+\.rs:\d+\.?$", "", text) or type(exc).__name__
+
+
+def load_zenoh_config(path: str) -> Any:
+    """Zenoh's own configuration file (JSON5), or one ValueError line naming the file.
+
+    A ``usrpwd`` dictionary file it names must exist: otherwise Zenoh would only fail when the
+    session opens, after the tunnel and the airframe were loaded."""
+    import zenoh
+
+    try:
+        cfg = zenoh.Config.from_file(path)
+    except Exception as exc:  # zenoh.ZError: missing file, bad JSON5, unknown key
+        raise ValueError(f"--zenoh-config {path!r}: {_zenoh_why(exc)}") from None
+    users = json.loads(cfg.get_json("transport/auth/usrpwd/dictionary_file"))  # JSON text
+    if users and not Path(users).is_file():
+        raise ValueError(f"--zenoh-config {path!r}: its usrpwd dictionary_file {users!r} "
+                         "does not exist (a relative path is relative to the working folder)")
+    return cfg
+
+
+def check_zenoh_config(path: str) -> str:
+    """``--zenoh-config``'s parser: the path, once the file has loaded (fail before work)."""
+    load_zenoh_config(path)
+    return path
+
+
+# The one definition of ``--zenoh-config FILE``: every command that opens Zenoh declares
+# ``zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))``.
+ZENOH_CONFIG_OPTION: dict[str, Any] = {
+    "help": "Zenoh configuration file (JSON5): TLS, user/password, access control; the "
+            "command line still sets the endpoints (docs/frames.md, Securing Zenoh)",
+    "parse": check_zenoh_config, "metavar": "FILE"}
+
+
+def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = None,
+                 config_file: str | None = None) -> Any:
     """Peer mode, no multicast scouting, explicit loopback endpoints: no router needed.
 
     A peer that connects also listens on a free loopback port, so peers that learn of each
     other through the sim (gossip) connect directly: the recorder hears fly's commands.
+
+    With ``config_file`` (``--zenoh-config``) the session starts from Zenoh's own file, which
+    carries the security (``transport/auth``, ``transport/link/tls``, ``access_control``) and
+    may set ``mode``; the command line then overrides only what it owns: the listen and
+    connect endpoints and multicast scouting (off). The mode is the file's (Zenoh's default,
+    peer, if it names none) because Zenoh's ACL can only name the sender of a message it
+    received over a link the sender opened: the example files make fly and record clients
+    of the sim, so everything passes the sim's ACL (docs/frames.md, Securing Zenoh).
     """
     import zenoh
 
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"peer"')
+    cfg = zenoh.Config() if config_file is None else load_zenoh_config(config_file)
+    if config_file is None:
+        cfg.insert_json5("mode", '"peer"')
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("listen/endpoints", json.dumps(list(listen or ["tcp/127.0.0.1:0"])))
     cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
@@ -109,3 +158,62 @@ class GapCounter:
         self.received += 1
         self.last = seq if self.last is None else max(self.last, seq)
         return gap
+
+
+class FrameCheck:
+    """What a consumer accepts of a flow frame before acting on it.
+
+    Frames arrive from whoever can put on the key (a forged one made fly print "success after
+    999992.80 s" and land): each is checked against the expected shape, finite values, and the
+    stream so far — sequence numbers that only move forward by a plausible amount, sim time
+    that moves with them, and a position that moves no faster than ``max_speed``. A frame
+    that fails is refused (:meth:`check` says why) and leaves the stream's state untouched, so
+    the next genuine frame is judged against the last genuine one. A repeat (same sequence
+    number, a lockstep re-send) is not an error; the caller decides what a repeat means.
+    """
+
+    MAX_SEQ_JUMP = 200  # frames: 10 s at 20 Hz without one frame is not a gap, it is a lie
+    TIME_SLACK_S = 1.0  # sim time may run this far from seq x period (a reset, a stall)
+
+    def __init__(self, shape: tuple[int, int, int], period: float,
+                 max_speed: float = 30.0) -> None:
+        self.shape, self.period, self.max_speed = tuple(shape), period, max_speed
+        self.last: FlowFrame | None = None
+        self.refused = 0
+        self.consecutive_refused = 0
+
+    def check(self, f: FlowFrame) -> str | None:
+        """None if ``f`` may be acted on (and it becomes the last frame), else why not."""
+        why = self._why(f)
+        if why is None:
+            self.last = f
+            self.consecutive_refused = 0
+        else:
+            self.refused += 1
+            self.consecutive_refused += 1
+        return why
+
+    def _why(self, f: FlowFrame) -> str | None:
+        if tuple(f.obs.shape) != self.shape:
+            return (f"shape {'x'.join(map(str, f.obs.shape))}, expected "
+                    f"{'x'.join(map(str, self.shape))}")
+        values = (f.t, *f.position, *f.velocity, *f.euler)
+        if not all(np.isfinite(values)) or not np.isfinite(f.obs).all():
+            return "a value that is not finite"
+        if np.linalg.norm(f.velocity) > self.max_speed:
+            return f"speed {np.linalg.norm(f.velocity):.3g} m/s over {self.max_speed:g}"
+        last = self.last
+        if last is None:
+            return None
+        steps = f.seq - last.seq
+        if steps < 0:
+            return f"sequence {f.seq} after {last.seq}"
+        if steps > self.MAX_SEQ_JUMP:
+            return f"sequence jump {last.seq} -> {f.seq}"
+        dt = f.t - last.t
+        if not 0.0 <= dt <= steps * self.period + self.TIME_SLACK_S or (steps and dt == 0.0):
+            return f"sim time {last.t:.3f} -> {f.t:.3f} s over {steps} frames"
+        moved = float(np.linalg.norm(np.asarray(f.position) - last.position))
+        if moved > self.max_speed * dt + 0.5:
+            return f"a jump of {moved:.3g} m in {dt:.3g} s"
+        return None

@@ -108,3 +108,15 @@ def test_render_reports_the_file_it_wrote(capsys, tmp_path) -> None:
                  str(tmp_path / "frame")]) == 0
     out = capsys.readouterr().out
     assert (tmp_path / "frame.npz").is_file() and f"{tmp_path / 'frame.npz'}" in out
+
+
+@pytest.mark.parametrize("url", ["garbage", "", "tcp:x:99999", "tcp:127.0.0.1:0",
+                                 "tcp::5760", "ftp:host:21"])
+def test_fly_refuses_a_mavlink_url_it_cannot_use(capsys, url) -> None:
+    assert "--mavlink" in one_line_error(capsys, ["fly", "--mavlink", url])
+
+
+@pytest.mark.parametrize("command", ["view", "record"])
+def test_a_zenoh_key_zenoh_refuses(capsys, command, tmp_path) -> None:
+    extra = ["--out", str(tmp_path / "r.mcap")] if command == "record" else []
+    assert "--key ''" in one_line_error(capsys, [command, "--key", "", *extra])

@@ -127,7 +127,8 @@ def test_killing_the_policy_stops_the_vehicle_and_the_sim_keeps_answering(
     gcs = None
     try:
         fly = stack.fly(agent, tunnel=hall)
-        gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{stack.mav}", source_system=255)
+        gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{stack.mav}", source_system=255,
+                                          retries=60)  # the sim may still be importing
         assert gcs.wait_heartbeat(timeout=60)
         gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                   mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50_000,

@@ -32,6 +32,18 @@ def flown_frames(rec: Recording) -> list[int]:
     return [i for i, f in enumerate(rec.frames) if f.position[2] < -0.5]
 
 
+def check_finite(rec: Recording, where: str) -> None:
+    """A NaN or inf in a frame is damage the writer let through (its CRC covers what it was
+    given): SHAP and the finding would turn it into plausible-looking numbers, so refuse."""
+    for i, f in enumerate(rec.frames):
+        for part in (f.obs, f.position, f.velocity, f.euler, np.array([f.t])):
+            bad = part[~np.isfinite(part)]
+            if bad.size:
+                what = "NaN" if np.isnan(bad).any() else "inf"
+                raise ValueError(f"{where}: frame {i} (seq {f.seq}) holds {what}; "
+                                 "the recording is corrupt")
+
+
 def check_policies(policies: list[str], obs_shape: tuple[int, int, int], where: str) -> None:
     """Every checkpoint must have been trained on frames of this size and channel count."""
     c, h, w = obs_shape
@@ -106,6 +118,7 @@ def run(cfg: AnalyseConfig) -> dict[str, Any]:
         raise ValueError("no --policy given; pass the four agents, e.g. --policy a.zip "
                          "--policy b.zip ...")
     rec = read(recording)
+    check_finite(rec, recording)
     if rec.cut:
         print(f"analyse: {recording}: {rec.cut}; analysing the complete frames", file=sys.stderr)
     idx = flown_frames(rec)

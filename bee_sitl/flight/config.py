@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from bee_sitl.camera import CameraConfig
 from bee_sitl.config import option, parse_numbers
-from bee_sitl.frames import DEFAULT_ENDPOINT, parse_vehicle
+from bee_sitl.frames import DEFAULT_ENDPOINT, ZENOH_CONFIG_OPTION, parse_vehicle
 from vehicle import DEFAULT_AIRFRAME
 from vehicle.autopilot import DEFAULT_HOME, DEFAULT_URL
 
@@ -43,6 +43,7 @@ class SimConfig:
         "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
     listen: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint to listen on (repeatable)", flag="--zenoh-listen", repeat=True))
+    zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
     start: str = field(default="ground", metadata=option(
         "on the floor disarmed, or hovering at the spawn in GUIDED", choices=("ground", "air")))
     spawn: str = field(default="test", metadata=option("spawn regions",

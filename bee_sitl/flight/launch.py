@@ -23,7 +23,7 @@ import numpy as np
 
 from bee_sitl.config import option
 from bee_sitl.flight.config import DEFAULT_HOME, parse_home
-from bee_sitl.frames import parse_vehicle
+from bee_sitl.frames import ZENOH_CONFIG_OPTION, parse_vehicle
 
 
 def free_port() -> int:
@@ -83,6 +83,15 @@ class LaunchConfig:
         "also serve the flight live to Foxglove on ws://127.0.0.1:PORT (bee-sitl view)",
         parse=int, minimum=1))
     out: str = field(default="figures", metadata=option("folder for the trajectory figure"))
+    zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
+    zenoh_config_fly: str | None = field(default=None, metadata=option(**{
+        **ZENOH_CONFIG_OPTION,
+        "help": "fly's Zenoh file, its own user (docs/zenoh-secure-fly.json5); "
+                "default: --zenoh-config"}))
+    zenoh_config_record: str | None = field(default=None, metadata=option(**{
+        **ZENOH_CONFIG_OPTION,
+        "help": "record's and view's Zenoh file (docs/zenoh-secure-record.json5); "
+                "default: --zenoh-config"}))
     timeout: float = field(default=600.0, metadata=option("wall seconds before giving up",
                                                           positive=True))
 
@@ -124,6 +133,9 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
     endpoint = f"tcp/127.0.0.1:{zen}"
     py = [sys.executable, "-m", "bee_sitl.cli"]
     timing = ["--lockstep"] if args.lockstep else ["--speedup", str(args.speedup)]
+    zcfg = {role: ["--zenoh-config", path] if path else [] for role, path in (
+        ("sim", args.zenoh_config), ("fly", args.zenoh_config_fly or args.zenoh_config),
+        ("record", args.zenoh_config_record or args.zenoh_config))}
     result_file = Path(tempfile.mkstemp(prefix="bee-fly-", suffix=".json")[1])
     children = Children()
 
@@ -139,25 +151,27 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
                               "--home", ",".join(f"{v:.9g}" for v in args.home),
                               "--start", args.start, "--seed", str(args.seed),
                               "--airframe", env_kwargs(meta)["airframe"], "--vehicle",
-                              args.vehicle, "--size",
-                              f"{cam['width']}x{cam['height']}", "--quiet", *timing]
+                              args.vehicle, "--size", f"{cam['width']}x{cam['height']}",
+                              "--quiet", *timing, *zcfg["sim"]]
                              + (["--log-magnitude"] if cam.get("log_magnitude") else []))
         recorder = None
         if args.record:
             recorder = children.start([*py, "record", "--out", args.record, "--zenoh-connect",
-                                       endpoint, "--key", f"bee/{args.vehicle}/**", "--quiet"])
+                                       endpoint, "--key", f"bee/{args.vehicle}/**", "--quiet",
+                                       *zcfg["record"]])
         print(f"{prog}: MAVLink tcp:127.0.0.1:{mav}"
               + (f" and {args.gcs} (ground station)" if args.gcs else "")
               + f", Zenoh {endpoint} (bee-sitl record/view --zenoh-connect {endpoint})",
               file=sys.stderr)
         if args.foxglove is not None:
             children.start([*py, "view", "--zenoh-connect", endpoint, "--key",
-                            f"bee/{args.vehicle}/**", "--port", str(args.foxglove), "--quiet"])
+                            f"bee/{args.vehicle}/**", "--port", str(args.foxglove), "--quiet",
+                            *zcfg["record"]])
             print(f"{prog}: Foxglove: open ws://127.0.0.1:{args.foxglove}", file=sys.stderr)
         fly = children.start([*py, "fly", "--policy", policy, "--mavlink",
                               f"tcp:127.0.0.1:{mav}", "--tunnel", args.tunnel,
                               "--zenoh-connect", endpoint, "--vehicle", args.vehicle,
-                              "--result", str(result_file)])
+                              "--result", str(result_file), *zcfg["fly"]])
         deadline = time.monotonic() + args.timeout
         while fly.poll() is None:
             if sim.poll() is not None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import queue
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -20,9 +21,21 @@ from pathlib import Path
 from typing import Any
 
 from bee_sitl.config import option
+from bee_sitl.flight.client import (  # noqa: F401 (re-exported: fly's exit codes)
+    EXIT_CONNECT,
+    EXIT_FAILED,
+    EXIT_INPUT,
+    EXIT_LINK,
+    EXIT_OK,
+    FlyError,
+    Link,
+    parse_mavlink_url,
+)
 from bee_sitl.frames import (
     DEFAULT_ENDPOINT,
+    ZENOH_CONFIG_OPTION,
     FlowFrame,
+    FrameCheck,
     GapCounter,
     encode_json,
     key,
@@ -39,13 +52,8 @@ from bee_sitl.task import (
     judge,
     velocity_ned,
 )
-from vehicle.autopilot import DEFAULT_CLIENT_URL, Mode
-from vehicle.autopilot.link import SignatureCheck, signing_key
-
-VELOCITY_ONLY = 0x0DC7  # ignore position, acceleration, yaw and yaw rate (ArduPilot docs)
-GUIDED = int(Mode.GUIDED)  # ArduCopter's custom mode number
-EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_CONNECT, EXIT_LINK = 0, 1, 2, 3, 4
-ARM_PATIENCE_S = 90.0  # s a refused arming is retried: a real EKF needs its position first
+from vehicle.autopilot import DEFAULT_CLIENT_URL
+from vehicle.autopilot.link import signing_key
 
 
 @dataclass
@@ -55,13 +63,14 @@ class FlyConfig:
     policy: str | None = field(default=None, metadata=option(
         "checkpoint .zip (default: shipped agent 0)"))
     mavlink: str = field(default=DEFAULT_CLIENT_URL, metadata=option(
-        "the autopilot (pymavlink connection string)"))
+        "the autopilot (pymavlink connection string)", parse=parse_mavlink_url))
     tunnel: str = field(default="basic", metadata=option(
         "tunnel whose goal line and bounds end the flight"))
     vehicle: str = field(default="1", metadata=option(
         "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
     zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint of the frame publisher (repeatable)", repeat=True))
+    zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
     signing_key: str | None = field(default=None, metadata=option(
         "MAVLink 2 signing passphrase"))
     result: str | None = field(default=None, metadata=option(
@@ -71,14 +80,6 @@ class FlyConfig:
     link_timeout: float = field(default=5.0, metadata=option(
         "seconds without a heartbeat before the link counts as lost", positive=True))
     land: bool = field(default=True, metadata=option("do not land at the end of the flight"))
-
-
-class FlyError(RuntimeError):
-    """The flight could not go on; ``code`` is the process exit status."""
-
-    def __init__(self, message: str, code: int) -> None:
-        super().__init__(message)
-        self.code = code
 
 
 @dataclass
@@ -92,158 +93,6 @@ class FlightResult:
     def to_dict(self) -> dict[str, Any]:
         return {"outcome": self.outcome, "time": self.time, "frames": self.frames,
                 "lost_frames": self.lost_frames, "trajectory": self.trajectory}
-
-
-class Link:
-    """The MAVLink side: handshake, mode, arming, takeoff, setpoints, and link health."""
-
-    def __init__(self, url: str, timeout: float = 30.0, signing_key: bytes | None = None) -> None:
-        from pymavlink import mavutil
-
-        self.mavutil = mavutil
-        deadline = time.monotonic() + timeout
-        self.conn = None
-        while self.conn is None:
-            try:
-                self.conn = mavutil.mavlink_connection(url, source_system=1,
-                                                       source_component=191, autoreconnect=False)
-            except OSError as exc:  # sim not listening yet
-                if time.monotonic() > deadline:
-                    raise FlyError(f"--mavlink {url}: cannot connect ({exc}); is the autopilot "
-                                   "(bee-sitl sim) running there?", EXIT_CONNECT) from None
-                time.sleep(0.2)
-        hb = self.conn.wait_heartbeat(timeout=max(deadline - time.monotonic(), 1.0))
-        if hb is None:
-            raise FlyError(f"--mavlink {url}: no heartbeat in {timeout:g} s; is the autopilot "
-                           "running and talking MAVLink there?", EXIT_CONNECT)
-        if signing_key:  # after the heartbeat: pymavlink rebuilds its codec on MAVLink 2
-            self.conn.setup_signing(signing_key, sign_outgoing=True)
-            SignatureCheck(self.conn.mav)  # pymavlink's own check can be poisoned keylessly
-        self.last_heartbeat = time.monotonic()
-        self.armed = bool(hb.base_mode & 128)
-        self.mode = hb.custom_mode
-        self.landed_state = 0
-        self.crashed: str | None = None
-        self.statustext: list[str] = []
-
-    def pump(self) -> None:
-        """Read everything pending; track heartbeat, arming, mode, landed state, crashes."""
-        mavlink = self.mavutil.mavlink
-        while True:
-            try:
-                m = self.conn.recv_match(blocking=False)
-            except (OSError, ConnectionError):
-                m = None
-            if m is None:
-                return
-            t = m.get_type()
-            if t == "HEARTBEAT" and m.get_srcSystem() == self.conn.target_system \
-                    and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
-                self.last_heartbeat = time.monotonic()
-                self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                self.mode = m.custom_mode
-            elif t == "EXTENDED_SYS_STATE":
-                self.landed_state = m.landed_state
-            elif t == "STATUSTEXT":
-                text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-                self.statustext.append(text)
-                if "crash" in text.lower():
-                    self.crashed = text
-
-    def alive(self, within: float) -> bool:
-        return time.monotonic() - self.last_heartbeat < within
-
-    def command(self, cmd: int, *params: float, wait: float = 5.0) -> int | None:
-        """COMMAND_LONG and its COMMAND_ACK result (None if no ACK came)."""
-        p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
-        self.conn.mav.command_long_send(self.conn.target_system, self.conn.target_component,
-                                        cmd, 0, *p)
-        deadline = time.monotonic() + wait
-        while time.monotonic() < deadline:
-            ack = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
-            if ack is not None and ack.command == cmd:
-                return ack.result
-        return None
-
-    def request(self, message_id: int) -> None:
-        """MAV_CMD_REQUEST_MESSAGE: the autopilot sends it now (works while lockstep waits)."""
-        self.conn.mav.command_long_send(self.conn.target_system, self.conn.target_component,
-                                        self.mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                        message_id, 0, 0, 0, 0, 0, 0)
-
-    def wait_for(self, condition: Any, timeout: float, what: str,
-                 refresh: int | None = None) -> None:
-        """Pump messages until condition(); `refresh` is a message id re-requested each 0.5 s."""
-        deadline = time.monotonic() + timeout
-        asked = 0.0
-        while not condition():
-            if refresh is not None and time.monotonic() - asked > 0.5:
-                self.request(refresh)
-                asked = time.monotonic()
-            self.pump()
-            if self.crashed:
-                raise FlyError(f"autopilot reported: {self.crashed}", EXIT_FAILED)
-            if time.monotonic() > deadline:
-                raise FlyError(f"timed out after {timeout:g} s waiting for {what}", EXIT_LINK)
-            time.sleep(0.01)
-
-    def prepare(self, height: float) -> None:
-        """GUIDED, armed, and airborne at height (takeoff only if on the ground)."""
-        mavlink = self.mavutil.mavlink
-        ack = self.command(mavlink.MAV_CMD_DO_SET_MODE,
-                           mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
-        if ack is None:
-            raise FlyError("the autopilot did not answer DO_SET_MODE; if it requires MAVLink "
-                           "signing, give --signing-key", EXIT_CONNECT)
-        self.wait_for(lambda: self.mode == GUIDED, 10.0, "GUIDED mode")
-        if not self.armed:
-            self.arm()
-            self.wait_for(lambda: self.armed, 10.0, "arming")
-        ext = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
-        self.wait_for(lambda: self.landed_state != 0, 5.0, "EXTENDED_SYS_STATE", refresh=ext)
-        if self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND:
-            result = self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, height)
-            if result != mavlink.MAV_RESULT_ACCEPTED:
-                raise FlyError(f"takeoff refused (MAV_RESULT {result})", EXIT_FAILED)
-            self.landed_state = 0
-            self.wait_for(lambda: self.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR,
-                          60.0, f"takeoff to {height:g} m", refresh=ext)
-
-    def arm(self, patience: float = ARM_PATIENCE_S, retry: float = 1.0) -> None:
-        """Arm, retrying while the autopilot refuses for up to ``patience`` s.
-
-        A real ArduCopter refuses until its EKF has a position (about 40 s after boot in
-        ArduPilot's SITL: "Arm: Need Position Estimate"); our simulated one arms at once.
-        """
-        mavlink = self.mavutil.mavlink
-        deadline = time.monotonic() + patience
-        said = False
-        while True:
-            result = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            if result in (mavlink.MAV_RESULT_ACCEPTED, None):
-                return
-            self.pump()
-            if time.monotonic() + retry > deadline:
-                why = f"; the autopilot said: {self.statustext[-1]}" if self.statustext else ""
-                raise FlyError(f"arming refused (MAV_RESULT {result}) for {patience:g} s{why}",
-                               EXIT_FAILED)
-            if not said:
-                print(f"fly: arming refused (MAV_RESULT {result}); retrying for up to "
-                      f"{patience:g} s", file=sys.stderr, flush=True)
-                said = True
-            time.sleep(retry)
-
-    def velocity(self, vx: float, vy: float, t: float) -> None:
-        self.conn.mav.set_position_target_local_ned_send(
-            int(t * 1000) & 0xFFFFFFFF, self.conn.target_system, self.conn.target_component,
-            self.mavutil.mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY,
-            0, 0, 0, vx, vy, 0.0, 0, 0, 0, 0, 0)
-
-    def land(self) -> None:
-        self.command(self.mavutil.mavlink.MAV_CMD_NAV_LAND, wait=2.0)
-
-    def close(self) -> None:
-        self.conn.close()
 
 
 def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> FlightResult:
@@ -272,19 +121,22 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     key_bytes = None if cfg.signing_key is None else signing_key(cfg.signing_key)
     link = Link(cfg.mavlink, signing_key=key_bytes)
     frames: queue.Queue[FlowFrame] = queue.Queue()
-    session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect)))
+    undecodable: list[str] = []
+    session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect),
+                                      config_file=cfg.zenoh_config))
     sub = session.declare_subscriber(
-        key(cfg.vehicle, "flow"),
-        lambda s: frames.put(FlowFrame.decode(s.payload.to_bytes(),
-                                              s.attachment.to_bytes() if s.attachment else b"")))
+        key(cfg.vehicle, "flow"), lambda s: _decode(s, frames, undecodable))
     # the world's own verdict: a virtual obstacle (--pose-from) is a crash no autopilot reports
     world_crash: list[str] = []
     state_sub = session.declare_subscriber(
         key(cfg.vehicle, "state"), lambda s: _note_crash(s.payload.to_bytes(), world_crash))
     cmd_pub = session.declare_publisher(key(cfg.vehicle, "command"))
     gaps = GapCounter()
+    check = FrameCheck(want, task.dt)
     result = FlightResult(outcome="aborted")
     try:
+        first = _first_frame(frames, check, link, cfg.link_timeout)  # all checks before take-off
+        frames.put(first)
         link.prepare(height)
         target = task.initial_target()
         answered = -1
@@ -295,29 +147,39 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
                 result.outcome = Outcome.CRASH
                 break
             if not link.alive(cfg.link_timeout):
-                raise FlyError(f"lost the autopilot: no heartbeat for {cfg.link_timeout:g} s",
-                               EXIT_LINK)
+                raise FlyError(f"lost the autopilot: {link.closed or 'no heartbeat for '}"
+                               f"{'' if link.closed else f'{cfg.link_timeout:g} s'}", EXIT_LINK)
+            if undecodable:
+                _refused(check, f"an undecodable frame ({undecodable.pop()})")
             try:
-                f = frames.get(timeout=0.05)
+                batch = [frames.get(timeout=0.05)]
             except queue.Empty:
                 continue
-            while not frames.empty():  # always answer the newest frame
-                newer = frames.get_nowait()
-                gaps.see(f.seq)
-                f = newer
-            gaps.see(f.seq)
+            while not frames.empty():
+                batch.append(frames.get_nowait())
+            newest = None
+            for g in batch:  # each checked in order; the newest good one is answered
+                why = check.check(g)
+                if why is None:
+                    gaps.see(g.seq)
+                    newest = g
+                else:  # logged and skipped: a forged or corrupt frame is never flown
+                    _refused(check, f"frame {g.seq} refused: {why}")
+            if newest is None:
+                if check.consecutive_refused * task.dt > cfg.link_timeout:
+                    raise FlyError(f"no acceptable flow frame for {cfg.link_timeout:g} s",
+                                   EXIT_LINK)
+                continue
+            f = newest
             if f.seq <= answered:
                 continue  # a re-sent frame we already answered
-            if f.obs.shape != want:
-                raise FlyError(f"flow frames are {f.obs.shape}, the policy was trained on "
-                               f"{want}; run the sim with the policy's camera", EXIT_INPUT)
             if t0 is None:
                 t0 = f.t
             x = float(f.position[0])
             result.trajectory.append([float(v) for v in f.position])
             outcome = judge(world, f.position, round((f.t - t0) / task.dt), task)
             if outcome is not None:
-                result.outcome, result.time = outcome, f.t - t0
+                result.outcome, result.time = outcome, f.t - t0  # sim time, from the frames
                 break
             action = deterministic_action(net, stack.push(f.obs)[None])[0]
             target = task.integrate(target, action)
@@ -339,6 +201,12 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
             link.velocity(0.0, 0.0, 0.0)
             link.land()
             link.wait_for(lambda: not link.armed, 60.0, "landing (disarm on touchdown)")
+    except (FlyError, KeyboardInterrupt) as exc:  # in the air: never abandon the vehicle
+        if redraw:
+            print(file=sys.stderr)
+        redraw = False
+        link.brake_and_land("interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc))
+        raise
     finally:
         if redraw:
             print(file=sys.stderr)
@@ -348,6 +216,44 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
         session.close()
         link.close()
     return result
+
+
+def _decode(sample: Any, frames: queue.Queue[FlowFrame], bad: list[str]) -> None:
+    """Zenoh's callback: a frame for the loop, or a note of why it could not be one."""
+    try:
+        frames.put(FlowFrame.decode(sample.payload.to_bytes(),
+                                    sample.attachment.to_bytes() if sample.attachment else b""))
+    except ValueError as exc:
+        bad.append(str(exc))
+
+
+def _refused(check: FrameCheck, what: str) -> None:
+    """One line per refused frame for the first few, then one per hundred."""
+    if check.refused <= 3 or check.refused % 100 == 0:
+        print(f"fly: {what} ({check.refused} refused so far)", file=sys.stderr, flush=True)
+
+
+def _first_frame(frames: queue.Queue[FlowFrame], check: FrameCheck, link: Link,
+                 timeout: float) -> FlowFrame:
+    """The first acceptable frame, before take-off: a camera of the wrong size or a silent
+    publisher is found on the ground, not in the air."""
+    deadline = time.monotonic() + max(timeout, 10.0)
+    last = "none arrived"
+    while time.monotonic() < deadline:
+        link.pump()
+        try:
+            f = frames.get(timeout=0.05)
+        except queue.Empty:
+            continue
+        why = check.check(f)
+        if why is None:
+            return f
+        last = why
+        if why.startswith("shape"):
+            raise FlyError(f"flow frames have {why}: the policy was trained on that camera; "
+                           "run the sim with the policy's camera (--size)", EXIT_INPUT)
+    raise FlyError(f"no acceptable flow frame before take-off ({last}); is the sim publishing "
+                   "on this --vehicle and --zenoh-connect?", EXIT_LINK)
 
 
 def _note_crash(payload: bytes, crashes: list[str]) -> None:
@@ -361,7 +267,12 @@ def _note_crash(payload: bytes, crashes: list[str]) -> None:
 
 
 def run(cfg: FlyConfig) -> int:
-    """CLI body: one line of outcome, JSON to --result, exit status by outcome."""
+    """CLI body: one line of outcome, JSON to --result, exit status by outcome. SIGTERM is
+    taken as Ctrl-C: the vehicle brakes and lands before the process ends."""
+    def interrupt(*_: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
     try:
         res = fly(cfg)
     except FlyError as exc:

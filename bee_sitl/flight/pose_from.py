@@ -99,7 +99,8 @@ class PoseFrom:
     """The loop: telemetry in, mapped pose and flow frames out, BRAKE/LAND on a crash."""
 
     def __init__(self, url: str, scene: Scene, spawn: Sequence[float], vehicle: str,
-                 listen: Sequence[str], link_timeout: float = LINK_TIMEOUT_S) -> None:
+                 listen: Sequence[str], link_timeout: float = LINK_TIMEOUT_S,
+                 zenoh_config: str | None = None) -> None:
         from pymavlink import mavutil
 
         self.mavutil = mavutil
@@ -107,7 +108,7 @@ class PoseFrom:
         self.spawn = np.array([float(spawn[0]), float(spawn[1])])
         self.stop = threading.Event()
         self.conn: Any = None
-        self.out = FramePublisher(vehicle, listen)
+        self.out = FramePublisher(vehicle, listen, zenoh_config)
         self.anchor: Anchor | None = None
         self.anchored = False  # fixed at the first armed sample
         self.armed = False
@@ -294,7 +295,8 @@ def build(opt: SimConfig, link_timeout: float = LINK_TIMEOUT_S) -> PoseFrom:
                                                "X,Y in metres, e.g. -3.5,0")
     else:
         spawn = scene.tunnel.sample_spawn(np.random.default_rng(opt.seed), opt.spawn)[:2]
-    return PoseFrom(opt.pose_from, scene, spawn, opt.vehicle, opt.listen, link_timeout)
+    return PoseFrom(opt.pose_from, scene, spawn, opt.vehicle, opt.listen, link_timeout,
+                    opt.zenoh_config)
 
 
 def run(opt: SimConfig) -> int:

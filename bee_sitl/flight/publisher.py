@@ -20,10 +20,12 @@ from bee_sitl.frames import FlowFrame, encode_json, key, zenoh_config
 class FramePublisher:
     """Publishes ``bee/<vehicle>/flow`` and ``bee/<vehicle>/state``, numbering the frames."""
 
-    def __init__(self, vehicle: str, listen: Sequence[str]) -> None:
+    def __init__(self, vehicle: str, listen: Sequence[str],
+                 config_file: str | None = None) -> None:
+        """``config_file``: ``--zenoh-config``, Zenoh's own file (TLS, users, access control)."""
         import zenoh
 
-        self.session = zenoh.open(zenoh_config(listen=list(listen)))
+        self.session = zenoh.open(zenoh_config(listen=list(listen), config_file=config_file))
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}
         self._flow = self.session.declare_publisher(key(vehicle, "flow"), **reliable)

@@ -21,7 +21,7 @@ from bee_sitl.config import option
 from bee_sitl.frames import zenoh_config
 from bee_sitl.progress import interactive
 from bee_sitl.recording.foxglove import Converter, Message
-from bee_sitl.recording.writer import SubscriberConfig
+from bee_sitl.recording.writer import SubscriberConfig, check_key
 
 HOST = "127.0.0.1"
 
@@ -96,9 +96,11 @@ class View:
     def __init__(self, cfg: ViewConfig) -> None:
         import zenoh
 
+        check_key(cfg.key)  # one line for a key Zenoh refuses, before the server starts
         self.live = LiveServer(cfg.port)
         try:
-            self.session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect)))
+            self.session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect),
+                                                   config_file=cfg.zenoh_config))
         except Exception:
             self.live.close()
             raise

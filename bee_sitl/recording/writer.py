@@ -6,42 +6,55 @@ JSON with a complete schema; ``foxglove.Converter`` makes them, the live view se
 and docs/recording.md lists them. Chunks are small (about two flow frames) and flushed to the
 OS as soon as they are written, so a killed recorder loses at most the open chunk and leaves a
 file whose complete chunks read back. Sequence gaps are counted and reported; repeats of a
-frame (lockstep re-sends) are recorded once.
+frame (lockstep re-sends) are recorded once. The first write the OS refuses (a full disk) ends
+the recording: one line, exit status 3, and the file up to its last complete chunk reads back.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
+import re
 import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from bee_sitl.config import option
-from bee_sitl.frames import DEFAULT_ENDPOINT, GapCounter, zenoh_config
+from bee_sitl.frames import DEFAULT_ENDPOINT, ZENOH_CONFIG_OPTION, GapCounter, zenoh_config
 from bee_sitl.progress import interactive
 from bee_sitl.recording.schemas import Schema
 
 CHUNK_SIZE = 256 * 1024  # about two flow frames with their images: a kill loses little
 FORMAT = "bee-sitl-foxglove-2"  # the summary's "format"; v1 files have none (reader.py)
+WRITE_FAILED = 3  # exit status when the file could not be written (0: complete, 1: gaps)
 
 
 class Recorder:
     """Writes what a Zenoh subscriber receives, as Foxglove channels; thread-safe, one writer."""
 
-    def __init__(self, out: str | Path, fov_deg: float | None = None) -> None:
+    def __init__(self, out: str | Path, fov_deg: float | None = None,
+                 opener: Callable[[Path], BinaryIO] | None = None) -> None:
+        """``opener`` makes the file object (default: a buffered file; a test's full disk)."""
         from mcap.writer import CompressionType, Writer
 
         from bee_sitl.recording.foxglove import Converter
 
         self.path = Path(out)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = self.path.open("wb")  # buffered (raw writes may be partial); flushed below
+        # buffered (raw writes may be partial); flushed below
+        self._fh = opener(self.path) if opener else self.path.open("wb")
         self._w = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=CompressionType.LZ4)
-        self._w.start(profile="", library="bee-sitl")
+        try:
+            self._w.start(profile="", library="bee-sitl")
+        except OSError:
+            self._fh.close()
+            raise
         self._lock = threading.Lock()
         self.converter = Converter(fov_deg=fov_deg)
         self._schemas: dict[str, int] = {}
@@ -50,6 +63,14 @@ class Recorder:
         self.written: dict[str, int] = {}  # MCAP messages, per topic
         self.wall: tuple[int, int] | None = None  # wall clock (ns), first and last sample
         self.closed = False
+        self.failed: OSError | None = None  # the write that ended the recording, if one did
+        self.done = threading.Event()  # set to end the recording: a failed write (or run's
+        # signals)
+
+    @property
+    def frames(self) -> int:
+        """Flow frames handed to the file so far."""
+        return sum(v for k, v in self.counts.items() if k.endswith("/flow"))
 
     @property
     def gaps(self) -> dict[str, GapCounter]:
@@ -75,12 +96,18 @@ class Recorder:
             if self.closed:
                 return
             messages = self.converter.convert(key, payload, attachment)
-            for m in messages:
-                self._w.add_message(self._channel(m.topic, m.schema), log_time=m.log_time,
-                                    data=m.data, publish_time=m.log_time, sequence=m.sequence)
-                self.written[m.topic] = self.written.get(m.topic, 0) + 1
+            try:
+                for m in messages:
+                    self._w.add_message(self._channel(m.topic, m.schema), log_time=m.log_time,
+                                        data=m.data, publish_time=m.log_time,
+                                        sequence=m.sequence)
+                    self.written[m.topic] = self.written.get(m.topic, 0) + 1
+                if messages:
+                    self._fh.flush()  # a finished chunk reaches the OS now: a kill cannot lose it
+            except OSError as exc:  # a full disk: every later write would fail alike
+                self._fail(exc)
+                return
             if messages:
-                self._fh.flush()  # a finished chunk reaches the OS now, so a kill cannot lose it
                 self.counts[key] = self.counts.get(key, 0) + 1
                 self.wall = (self.wall[0] if self.wall else now, now)
 
@@ -91,15 +118,39 @@ class Recorder:
                 "malformed": c.malformed, "ignored": dict(c.ignored),
                 "wall_time_ns": list(self.wall or ())}
 
+    def _fail(self, exc: OSError) -> None:
+        """Stop at the first refused write: what is on disk ends at a complete chunk or a cut
+        record, which the reader handles; writing on would only repeat the error."""
+        self.failed, self.closed = exc, True
+        with contextlib.suppress(OSError):  # it flushes what it can; the rest is lost
+            self._fh.close()
+        self.done.set()
+
     def close(self) -> dict[str, Any]:
         with self._lock:
             if not self.closed:
                 self.closed = True
                 s = self.summary()
-                self._w.add_metadata("bee-sitl", {"summary": json.dumps(s)})
-                self._w.finish()
-                self._fh.close()
+                try:
+                    self._w.add_metadata("bee-sitl", {"summary": json.dumps(s)})
+                    self._w.finish()
+                    self._fh.close()
+                except OSError as exc:
+                    self._fail(exc)
         return self.summary()
+
+
+def check_key(key: str) -> str:
+    """A key expression Zenoh accepts, or one line saying why not (Zenoh's own error ends
+    in a Rust source path)."""
+    import zenoh
+
+    try:
+        zenoh.KeyExpr(key)
+    except zenoh.ZError as exc:
+        why = re.sub(r" at \S+\.rs:\d+\.?$", "", str(exc).strip())
+        raise ValueError(f"--key {key!r}: not a Zenoh key expression ({why})") from None
+    return key
 
 
 @dataclass
@@ -109,6 +160,7 @@ class SubscriberConfig:
     key: str = field(default="bee/**", metadata=option("Zenoh key expression"))
     zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint to connect to (repeatable)", repeat=True))
+    zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
     duration: float | None = field(default=None, metadata=option(
         "wall seconds, then stop (default: until Ctrl-C)", parse=float, positive=True))
     quiet: bool = field(default=False, metadata=option("no progress line"))
@@ -127,12 +179,14 @@ def run(cfg: RecordConfig) -> int:
 
     out, key, duration = cfg.out, cfg.key, cfg.duration
     quiet = cfg.quiet or not interactive()  # a log gets the summary line, not redraws
+    check_key(key)  # before the file: a refused key leaves nothing behind
     rec = Recorder(out)
-    session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect)))
+    session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect),
+                                      config_file=cfg.zenoh_config))
     sub = session.declare_subscriber(
         key, lambda s: rec.write(str(s.key_expr), s.payload.to_bytes(),
                                  s.attachment.to_bytes() if s.attachment else None))
-    stop = threading.Event()
+    stop = rec.done  # a signal, or the first failed write
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     start = time.monotonic()
@@ -141,19 +195,33 @@ def run(cfg: RecordConfig) -> int:
             if duration is not None and time.monotonic() - start > duration:
                 break
             if not quiet:
-                n = sum(v for k, v in rec.counts.items() if k.endswith("/flow"))
-                print(f"\rrecord: {n} frames -> {out}", end="", file=sys.stderr, flush=True)
+                print(f"\rrecord: {rec.frames} frames -> {out}", end="", file=sys.stderr,
+                      flush=True)
     finally:
         sub.undeclare()
         session.close()
         s = rec.close()
     lost = sum(s["lost"].values())
     frames = sum(v for k, v in s["messages"].items() if k.endswith("/flow"))
-    print(f"{'' if quiet else chr(10)}record: {frames} frames, "
+    newline = "" if quiet else chr(10)
+    if rec.failed is not None:
+        print(f"{newline}record: writing {out} failed after {frames} frames: "
+              f"{_reason(rec.failed)}; the file so far is readable", file=sys.stderr)
+        newline = ""
+    print(f"{newline}record: {frames} frames, "
           f"{sum(s['messages'].values()) - frames} other messages, {lost} frames lost "
           f"(sequence gaps), {s['repeats_dropped']} repeats dropped -> {out}", file=sys.stderr)
     if s["malformed"] or s["ignored"]:
         print(f"record: not recorded: {s['malformed']} malformed messages, "
               f"{sum(s['ignored'].values())} on other keys ({', '.join(s['ignored'])})",
               file=sys.stderr)
+    if rec.failed is not None:
+        return WRITE_FAILED
     return 0 if lost == 0 else 1
+
+
+def _reason(exc: OSError) -> str:
+    """``[Errno 28] No space left on device``, without a file name the line already says."""
+    if exc.errno is not None:
+        return f"[Errno {exc.errno}] {exc.strerror or errno.errorcode.get(exc.errno, '')}"
+    return str(exc)
