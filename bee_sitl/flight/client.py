@@ -218,8 +218,9 @@ class Link:
                 self.mavutil.mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY,
                 0, 0, 0, vx, vy, 0.0, 0, 0, 0, 0, 0)
 
-    def land(self) -> None:
-        self.command(self.mavutil.mavlink.MAV_CMD_NAV_LAND, wait=2.0)
+    def land(self) -> int | None:
+        """NAV_LAND; its MAV_RESULT (None: no answer)."""
+        return self.command(self.mavutil.mavlink.MAV_CMD_NAV_LAND, wait=2.0)
 
     def brake_and_land(self, why: str, timeout: float = 60.0) -> None:
         """After an error in the air: stop, land, wait for the disarm (while the link lives),
@@ -228,7 +229,10 @@ class Link:
             return
         print(f"fly: {why}; braking and landing", file=sys.stderr, flush=True)
         self.velocity(0.0, 0.0, 0.0)
-        self.land()
+        if self.land() != self.mavutil.mavlink.MAV_RESULT_ACCEPTED:  # not ours to fly
+            print("fly: the autopilot did not accept LAND; it flies on its own failsafes",
+                  file=sys.stderr, flush=True)
+            return
         end = time.monotonic() + timeout
         while self.armed and self.closed is None and time.monotonic() < end:
             self.pump()
