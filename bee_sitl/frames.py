@@ -82,7 +82,9 @@ def encode_json(message: dict[str, Any]) -> bytes:
 def _zenoh_why(exc: Exception) -> str:
     """Zenoh's error as one line, without the Rust source location it appends."""
     text = " ".join(str(exc).split())
-    return re.sub(r" at \S+\.rs:\d+\.?$", "", text) or type(exc).__name__
+    inner = re.search(r'msg: "(.*?)", location', text)  # Json5Err(Message { msg: "..." })
+    text = inner.group(1) if inner else text
+    return re.sub(r" at \S+\.rs:\d+\.?", "", text).strip(" []") or type(exc).__name__
 
 
 def load_zenoh_config(path: str) -> Any:
@@ -138,9 +140,25 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
     if config_file is None:
         cfg.insert_json5("mode", '"peer"')
     cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("listen/endpoints", json.dumps(list(listen or ["tcp/127.0.0.1:0"])))
-    cfg.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
+    for what, endpoints in (("listen", list(listen or ["tcp/127.0.0.1:0"])),
+                            ("connect", list(connect or []))):
+        try:
+            cfg.insert_json5(f"{what}/endpoints", json.dumps(endpoints))
+        except Exception as exc:  # zenoh.ZError: not PROTOCOL/ADDRESS
+            raise ValueError(f"--zenoh-{what} {' '.join(endpoints)}: {_zenoh_why(exc)}; "
+                             "expected e.g. tcp/127.0.0.1:7447") from None
     return cfg
+
+
+def open_session(cfg: Any) -> Any:
+    """``zenoh.open`` with its failures (a busy port, an unreachable router, a refused
+    login) as one OSError line instead of a Rust-located traceback."""
+    import zenoh
+
+    try:
+        return zenoh.open(cfg)
+    except Exception as exc:  # zenoh.ZError
+        raise OSError(f"Zenoh: {_zenoh_why(exc)}") from None
 
 
 class GapCounter:

@@ -13,7 +13,8 @@ throughout, as a ground station would, and measures what a user would notice:
 - the sim's resident memory before and after (VmRSS).
 Attacks: random bytes; every message type of the dialect with random fields; floods of
 HEARTBEAT, PARAM_REQUEST_LIST, unknown-name PARAM_SET and invalid setpoints; forged signed
-packets (the sim and the monitor share a key, the attacker does not); connect/disconnect cycles.
+packets (the sim and the monitor share a key, the attacker does not); connect/disconnect
+cycles and connections that never speak (slot exhaustion).
 """
 
 from __future__ import annotations
@@ -106,11 +107,15 @@ def forged_signed(rng: random.Random) -> Callable[[int], bytes]:
     return make
 
 
+def slots(rng: random.Random) -> Callable[[int], bytes]:
+    return lambda k: b""  # run_attack opens and drops connections instead of sending
+
+
 ATTACKS: dict[str, Callable[[random.Random], Callable[[int], bytes]]] = {
     "random_bytes": random_bytes, "random_messages": random_messages,
     "heartbeats": heartbeats, "param_lists": param_lists,
     "unknown_param_sets": unknown_param_sets, "bad_setpoints": bad_setpoints,
-    "forged_signed": forged_signed,
+    "forged_signed": forged_signed, "slots": slots,
 }
 
 
@@ -158,7 +163,11 @@ class Monitor:
         self.thread.start()
 
     def _read(self) -> None:
+        beat = 0.0
         while not self.stop.is_set():
+            if time.monotonic() - beat > 1.0:  # a ground station's own 1 Hz HEARTBEAT
+                beat = time.monotonic()
+                self.c.mav.heartbeat_send(v20.MAV_TYPE_GCS, v20.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             m = self.c.recv_match(blocking=True, timeout=0.1)
             if m is None:
                 continue
@@ -224,7 +233,18 @@ def run_attack(name: str, seconds: float, seed: int) -> Figures:
         t0 = time.monotonic()
         monitor.beats.clear()
         monitor.attitude.clear()
-        while time.monotonic() - t0 < seconds:
+        idle: list[socket.socket] = []
+        while name == "slots" and time.monotonic() - t0 < seconds:
+            # connections that never speak, and connect/disconnect cycles: the slots must
+            # neither fill for ever nor push the monitor (which speaks) out
+            idle.append(socket.create_connection(("127.0.0.1", port)))
+            if len(idle) > 12:
+                idle.pop(0).close()
+            n += 1
+            time.sleep(0.01)
+        for s in idle:
+            s.close()
+        while name != "slots" and time.monotonic() - t0 < seconds:
             data = b"".join(make(n + i) for i in range(64))
             try:
                 attacker.sendall(data)

@@ -120,3 +120,36 @@ def test_fly_refuses_a_mavlink_url_it_cannot_use(capsys, url) -> None:
 def test_a_zenoh_key_zenoh_refuses(capsys, command, tmp_path) -> None:
     extra = ["--out", str(tmp_path / "r.mcap")] if command == "record" else []
     assert "--key ''" in one_line_error(capsys, [command, "--key", "", *extra])
+
+
+def test_a_zenoh_endpoint_that_is_not_one(capsys) -> None:
+    line = one_line_error(capsys, ["sim", "--zenoh-listen", "garbage", "--duration", "0.1"])
+    assert "--zenoh-listen garbage: Endpoints must be of the form" in line
+
+
+def test_a_busy_zenoh_port(capsys) -> None:
+    from bee_sitl.flight.launch import free_port
+    from bee_sitl.frames import open_session, zenoh_config
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    taken = open_session(zenoh_config(listen=[endpoint]))
+    try:
+        line = one_line_error(capsys, ["sim", "--zenoh-listen", endpoint, "--mavlink",
+                                       "tcpin:127.0.0.1:0", "--duration", "0.1"])
+    finally:
+        taken.close()
+    assert "Address already in use" in line and ".rs:" not in line
+
+
+@pytest.mark.parametrize("payload", [b"[1, 2]", b'"text"', b"null", b"\xff\xfe", b"{"])
+def test_a_state_message_that_is_not_an_object_is_counted_not_recorded(tmp_path,
+                                                                       payload) -> None:
+    from bee_sitl.recording.reader import read
+    from bee_sitl.recording.writer import Recorder
+
+    rec = Recorder(tmp_path / "r.mcap")
+    rec.write("bee/1/state", payload, None)
+    rec.write("bee/1/command", payload, None)
+    summary = rec.close()
+    assert summary["malformed"] == 2 and summary["messages"] == {}
+    assert read(tmp_path / "r.mcap").states == []

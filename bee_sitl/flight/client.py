@@ -84,6 +84,7 @@ class Link:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
             SignatureCheck(self.conn.mav)  # pymavlink's own check can be poisoned keylessly
         self.last_heartbeat = time.monotonic()
+        self._beat = -float("inf")  # when we last sent our own HEARTBEAT
         self.armed = bool(hb.base_mode & 128)
         self.mode = hb.custom_mode
         self.landed_state = 0
@@ -97,8 +98,15 @@ class Link:
         raise ConnectionError(why)
 
     def pump(self) -> None:
-        """Read everything pending; track heartbeat, arming, mode, landed state, crashes."""
+        """Read everything pending; track heartbeat, arming, mode, landed state, crashes.
+        Also our own HEARTBEAT once a second, as every MAVLink component sends one (and an
+        autopilot full of clients lets a new one in by closing a silent one)."""
         mavlink = self.mavutil.mavlink
+        if time.monotonic() - self._beat > 1.0 and self.closed is None:
+            self._beat = time.monotonic()
+            with contextlib.suppress(OSError, ConnectionError):
+                self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                             mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         while self.closed is None:
             try:
                 m = self.conn.recv_match(blocking=False)

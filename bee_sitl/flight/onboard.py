@@ -39,6 +39,7 @@ from bee_sitl.frames import (
     GapCounter,
     encode_json,
     key,
+    open_session,
     parse_vehicle,
     zenoh_config,
 )
@@ -98,7 +99,6 @@ class FlightResult:
 def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> FlightResult:
     """Fly one episode; returns the outcome, raises FlyError (with an exit code) otherwise."""
     import torch
-    import zenoh
 
     import tunnels
     from bee_sitl.learning.checkpoint import default_policy, load_policy
@@ -122,7 +122,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     link = Link(cfg.mavlink, signing_key=key_bytes)
     frames: queue.Queue[FlowFrame] = queue.Queue()
     undecodable: list[str] = []
-    session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect),
+    session = open_session(zenoh_config(connect=list(cfg.zenoh_connect),
                                       config_file=cfg.zenoh_config))
     sub = session.declare_subscriber(
         key(cfg.vehicle, "flow"), lambda s: _decode(s, frames, undecodable))

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from bee_sitl.frames import FlowFrame, encode_json, key, zenoh_config
+from bee_sitl.frames import FlowFrame, encode_json, key, open_session, zenoh_config
 
 
 class FramePublisher:
@@ -25,7 +25,7 @@ class FramePublisher:
         """``config_file``: ``--zenoh-config``, Zenoh's own file (TLS, users, access control)."""
         import zenoh
 
-        self.session = zenoh.open(zenoh_config(listen=list(listen), config_file=config_file))
+        self.session = open_session(zenoh_config(listen=list(listen), config_file=config_file))
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}
         self._flow = self.session.declare_publisher(key(vehicle, "flow"), **reliable)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bee_sitl.config import option
-from bee_sitl.frames import zenoh_config
+from bee_sitl.frames import open_session, zenoh_config
 from bee_sitl.progress import interactive
 from bee_sitl.recording.foxglove import Converter, Message
 from bee_sitl.recording.writer import SubscriberConfig, check_key
@@ -94,12 +94,11 @@ class View:
     """A Zenoh subscriber feeding a ``LiveServer``; ``close()`` ends both (also on ``with``)."""
 
     def __init__(self, cfg: ViewConfig) -> None:
-        import zenoh
 
         check_key(cfg.key)  # one line for a key Zenoh refuses, before the server starts
         self.live = LiveServer(cfg.port)
         try:
-            self.session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect),
+            self.session = open_session(zenoh_config(connect=list(cfg.zenoh_connect),
                                                    config_file=cfg.zenoh_config))
         except Exception:
             self.live.close()

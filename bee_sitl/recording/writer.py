@@ -26,7 +26,13 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from bee_sitl.config import option
-from bee_sitl.frames import DEFAULT_ENDPOINT, ZENOH_CONFIG_OPTION, GapCounter, zenoh_config
+from bee_sitl.frames import (
+    DEFAULT_ENDPOINT,
+    ZENOH_CONFIG_OPTION,
+    GapCounter,
+    open_session,
+    zenoh_config,
+)
 from bee_sitl.progress import interactive
 from bee_sitl.recording.schemas import Schema
 
@@ -175,13 +181,12 @@ class RecordConfig(SubscriberConfig):
 
 def run(cfg: RecordConfig) -> int:
     """Record until SIGINT/SIGTERM (or cfg.duration wall seconds); report what was lost."""
-    import zenoh
 
     out, key, duration = cfg.out, cfg.key, cfg.duration
     quiet = cfg.quiet or not interactive()  # a log gets the summary line, not redraws
     check_key(key)  # before the file: a refused key leaves nothing behind
     rec = Recorder(out)
-    session = zenoh.open(zenoh_config(connect=list(cfg.zenoh_connect),
+    session = open_session(zenoh_config(connect=list(cfg.zenoh_connect),
                                       config_file=cfg.zenoh_config))
     sub = session.declare_subscriber(
         key, lambda s: rec.write(str(s.key_expr), s.payload.to_bytes(),
