@@ -50,6 +50,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/sitl.py
 	$(BIN)/python benchmarks/analyse.py
 	$(BIN)/python benchmarks/gcs_connect.py
+	$(BIN)/python benchmarks/tunnel_validation.py
+	$(BIN)/python benchmarks/fuzz.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -32,5 +32,5 @@ def test_the_sim_holds_under_attack(attack: str) -> None:
     assert f.sim_rate >= 0.8, f
     assert f.max_heartbeat_gap_s <= 2.0, f
     assert f.monitor_answered, f
-    assert f.texts_to_monitor <= SECONDS + 2, f
+    assert f.texts_to_monitor <= 2 * SECONDS + 2, f  # about one a second per kind of warning
     assert f.rss_after_mb - f.rss_before_mb < 50, f

@@ -201,11 +201,13 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
             link.velocity(0.0, 0.0, 0.0)
             link.land()
             link.wait_for(lambda: not link.armed, 60.0, "landing (disarm on touchdown)")
-    except (FlyError, KeyboardInterrupt) as exc:  # in the air: never abandon the vehicle
+    except BaseException as exc:  # any way out in the air: never abandon the vehicle
         if redraw:
             print(file=sys.stderr)
         redraw = False
-        link.brake_and_land("interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc))
+        why = ("interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
+               if isinstance(exc, FlyError) else f"{type(exc).__name__}: {exc}")
+        link.brake_and_land(why)
         raise
     finally:
         if redraw:
