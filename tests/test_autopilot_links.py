@@ -125,3 +125,17 @@ def test_two_sims_cannot_share_a_udp_port() -> None:
             Autopilot(Quadrotor(), url=f"udpin:127.0.0.1:{port_of(first)}")
     finally:
         first.close()
+
+
+def test_a_tcp_client_silent_for_a_minute_is_closed(ap, monkeypatch) -> None:
+    """IDLE_CLOSE_S (60 s; 0.3 s here): no HEARTBEAT means the client is gone."""
+    monkeypatch.setattr(endpoints, "IDLE_CLOSE_S", 0.3)
+    s = socket.create_connection(("127.0.0.1", port_of(ap)))
+    try:
+        ap.step(0.05)
+        assert len(ap._links.peers) == 1
+        time.sleep(0.4)
+        ap.step(0.05)
+        assert ap._links.peers == []
+    finally:
+        s.close()

@@ -153,3 +153,20 @@ def test_a_state_message_that_is_not_an_object_is_counted_not_recorded(tmp_path,
     summary = rec.close()
     assert summary["malformed"] == 2 and summary["messages"] == {}
     assert read(tmp_path / "r.mcap").states == []
+
+
+def test_fly_refuses_a_lying_checkpoint_before_it_connects(agent, capsys) -> None:
+    """The network takes 80 px, the metadata says 33: refused before any link is opened (the
+    default --mavlink has no autopilot behind it here), so never in the air."""
+    meta = json.loads(json.dumps(agent[1]))
+    meta["env"]["camera"]["width"] = 33
+    line = one_line_error(capsys, ["fly", "--policy", doctored(agent, meta)])
+    assert "takes 3x60x80" in line
+
+
+def test_metadata_with_nan(agent, capsys) -> None:
+    zip_, meta = agent
+    text = json.dumps(meta).replace('"frame_stack": 1', '"frame_stack": NaN')
+    zip_.with_suffix(".json").write_text(text)
+    assert "NaN is not a finite number" in one_line_error(capsys, ["eval", "--policy",
+                                                                    str(zip_)])

@@ -168,8 +168,12 @@ class PoseFrom:
         self.connect()
         last_hb = asked = time.monotonic()
         self.request_streams()
-        last_print = 0.0
+        last_print = beat = 0.0
         while not self.stop.is_set():
+            if time.monotonic() - beat > 1.0:  # our own 1 Hz HEARTBEAT, as every component's
+                beat = time.monotonic()
+                self.conn.mav.heartbeat_send(m.MAV_TYPE_ONBOARD_CONTROLLER,
+                                             m.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.1)
             except (OSError, ConnectionError):

@@ -49,7 +49,7 @@ def read_meta(ckpt: str | Path) -> dict[str, Any]:
         raise ValueError(f"{ckpt}: no metadata file {p.name} beside it; checkpoints must come "
                          "from `bee-sitl train` (which writes both)")
     try:
-        meta = json.loads(p.read_text())
+        meta = json.loads(p.read_text(), parse_constant=_not_a_number)
     except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise ValueError(f"{p}: unreadable metadata ({exc}); re-save the checkpoint") from None
     if not isinstance(meta, dict) or meta.get("package") != "bee-sitl" \
@@ -57,6 +57,11 @@ def read_meta(ckpt: str | Path) -> dict[str, Any]:
         raise ValueError(f"{p}: not bee-sitl checkpoint metadata (no 'env' options)")
     _check_env(meta["env"], p)
     return meta
+
+
+def _not_a_number(word: str) -> None:
+    """json's NaN/Infinity extension: refused, as every number read must be finite."""
+    raise json.JSONDecodeError(f"{word} is not a finite number", word, 0)
 
 
 def _check_env(env: dict[str, Any], where: Path) -> None:

@@ -39,6 +39,7 @@ MAX_QUEUED_BYTES = 256 * 1024  # per TCP peer; beyond this new messages are drop
 # control) or is dropped there (UDP), so one client can neither starve the loop nor the others.
 POLL_BYTES_PER_PEER = 16 * 1024
 IDLE_EVICT_S = 5.0  # a full TCP server lets a new client in by closing one silent this long
+IDLE_CLOSE_S = 60.0  # a TCP client silent this long is closed in any case (no HEARTBEAT = gone)
 UDP_AGE_S = 10.0  # a udpin peer silent this long gives its slot to a new address
 _RECV_BYTES = 4096
 _MAX_READS = 256  # datagrams per UDP socket per poll (all peers together)
@@ -216,6 +217,10 @@ class TcpServer(Endpoint):
                 msgs.extend(peer.mav.parse_buffer(data) or ())
             if msgs:
                 received.append((peer, msgs))
+            if not conn.dead and time.monotonic() - conn.heard > IDLE_CLOSE_S:
+                log.warning("%s: closing %s, silent for %.0f s", self.url, peer.name,
+                            time.monotonic() - conn.heard)
+                conn.dead = True
             if conn.dead:
                 self._drop(peer)
         return received
