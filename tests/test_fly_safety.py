@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from test_sitl import Stack, wait_for
+from test_sitl import stderr_so_far as _peek
 
 from bee_sitl.frames import FlowFrame, key, zenoh_config
 from bee_sitl.learning.checkpoint import shipped_agents
@@ -107,19 +108,3 @@ def test_sigterm_in_the_air_brakes_and_lands(tmp_path: Path, agent) -> None:
         stack.stop()
     assert code == 130, err
     assert "interrupted; braking and landing" in err
-
-
-def _peek(p) -> str:
-    """What a child has written to stderr so far, without blocking (kept for later reads)."""
-    import os
-
-    fd = p.stderr.fileno()
-    os.set_blocking(fd, False)
-    try:
-        chunk = os.read(fd, 65536).decode(errors="replace")
-    except BlockingIOError:
-        chunk = ""
-    finally:
-        os.set_blocking(fd, True)
-    p.seen = getattr(p, "seen", "") + chunk
-    return p.seen

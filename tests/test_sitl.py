@@ -176,7 +176,7 @@ def test_killing_the_sim_makes_fly_exit_with_a_clear_message(tmp_path: Path,
         stack.sim.send_signal(signal.SIGKILL)
         stack.sim.wait(10)
         code = fly.wait(30)
-        err = stack.seen + fly.stderr.read()
+        err = fly.seen + fly.stderr.read()
     finally:
         stack.stop()
     assert code == 4
@@ -184,10 +184,10 @@ def test_killing_the_sim_makes_fly_exit_with_a_clear_message(tmp_path: Path,
     assert "Traceback" not in err
 
 
-def _flying(stack: Stack) -> bool:
-    """fly says on stderr when it starts flying (one line, as its stderr is not a terminal);
-    read what is there so far."""
-    fd = stack.fly_proc.stderr.fileno()
+def stderr_so_far(p: subprocess.Popen) -> str:
+    """All a child has written to stderr so far, read without blocking (kept on ``p.seen``,
+    so later calls and a final ``p.stderr.read()`` together give everything once)."""
+    fd = p.stderr.fileno()
     os.set_blocking(fd, False)
     try:
         chunk = os.read(fd, 65536).decode(errors="replace")
@@ -195,8 +195,13 @@ def _flying(stack: Stack) -> bool:
         chunk = ""
     finally:
         os.set_blocking(fd, True)
-    stack.seen = getattr(stack, "seen", "") + chunk
-    return "fly: flying from" in stack.seen
+    p.seen = getattr(p, "seen", "") + chunk
+    return p.seen
+
+
+def _flying(stack: Stack) -> bool:
+    """fly says on stderr when it starts flying (one line, as its stderr is not a terminal)."""
+    return "fly: flying from" in stderr_so_far(stack.fly_proc)
 
 
 def test_sitl_script_flies_reports_and_leaves_no_process(tmp_path: Path) -> None:

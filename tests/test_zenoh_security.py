@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from test_hostile_cli import one_line_error
 
-from bee_sitl.cli import main
 from bee_sitl.flight.launch import free_port
 from bee_sitl.frames import zenoh_config
 
@@ -162,30 +162,18 @@ def test_the_command_line_sets_the_endpoints(files) -> None:
     assert get("transport/auth/usrpwd/user") == "fly"
 
 
-def one_line(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
-    try:
-        code = main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    err = capsys.readouterr().err.strip().splitlines()
-    errors = [line for line in err if ": error: " in line]
-    assert code == 2 and len(errors) == 1 and err[-1] == errors[0], (code, err)
-    assert "Traceback" not in "\n".join(err)
-    return errors[0]
-
-
 @pytest.mark.parametrize("command", ["sim", "sitl"])
-def test_a_missing_file_is_one_line(capsys, command) -> None:
-    line = one_line(capsys, [command, "--zenoh-config", "nope.json5"])
+def test_a_missing_file_is_one_line_error(capsys, command) -> None:
+    line = one_line_error(capsys, [command, "--zenoh-config", "nope.json5"])
     assert line.startswith(f"bee-sitl {command}: error: ") and "'nope.json5'" in line
 
 
-def test_a_bad_file_is_one_line(capsys, tmp_path) -> None:
+def test_a_bad_file_is_one_line_error(capsys, tmp_path) -> None:
     bad = tmp_path / "bad.json5"
     bad.write_text("{mode: ")
-    assert "bad.json5" in one_line(capsys, ["sim", "--zenoh-config", str(bad)])
+    assert "bad.json5" in one_line_error(capsys, ["sim", "--zenoh-config", str(bad)])
     bad.write_text('{transport: {auth: {usrpwd: {dictionary_file: "no-such-users.txt"}}}}')
-    assert "no-such-users.txt" in one_line(capsys, ["sim", "--zenoh-config", str(bad)])
+    assert "no-such-users.txt" in one_line_error(capsys, ["sim", "--zenoh-config", str(bad)])
 
 
 def test_the_sims_publisher_uses_the_file(sessions, files) -> None:
