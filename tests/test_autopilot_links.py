@@ -139,3 +139,16 @@ def test_a_tcp_client_silent_for_a_minute_is_closed(ap, monkeypatch) -> None:
         assert ap._links.peers == []
     finally:
         s.close()
+
+
+def test_a_flood_of_small_messages_is_capped_per_poll(ap) -> None:
+    """16 KiB of 12-byte-payload HEARTBEATs is over 700 messages: one poll takes 512."""
+    flood = socket.create_connection(("127.0.0.1", port_of(ap)))
+    try:
+        hb = packet(v20.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        flood.sendall(hb * (endpoints.POLL_BYTES_PER_PEER // len(hb) + 100))
+        time.sleep(0.2)
+        assert ap.poll() == endpoints.POLL_MESSAGES_PER_PEER
+        assert ap._links.peers[0].flooded > 0
+    finally:
+        flood.close()

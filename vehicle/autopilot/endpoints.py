@@ -38,6 +38,7 @@ MAX_QUEUED_BYTES = 256 * 1024  # per TCP peer; beyond this new messages are drop
 # period or less). A flood beyond it waits in the kernel (TCP: the sender is slowed by flow
 # control) or is dropped there (UDP), so one client can neither starve the loop nor the others.
 POLL_BYTES_PER_PEER = 16 * 1024
+POLL_MESSAGES_PER_PEER = 512  # and at most this many messages of it (more are dropped, counted)
 IDLE_EVICT_S = 5.0  # a full TCP server lets a new client in by closing one silent this long
 IDLE_CLOSE_S = 60.0  # a TCP client silent this long is closed in any case (no HEARTBEAT = gone)
 UDP_AGE_S = 10.0  # a udpin peer silent this long gives its slot to a new address
@@ -87,6 +88,7 @@ class Peer:
         self.alive = True
         self.dropped = 0  # messages not sent for lack of buffer space
         self.rejected = 0  # packets refused by signing
+        self.flooded = 0  # messages beyond POLL_MESSAGES_PER_PEER in one poll, dropped
         self.data: dict[str, object] = {}
 
     def write(self, buf: bytes) -> None:
@@ -216,7 +218,7 @@ class TcpServer(Endpoint):
                 conn.heard = time.monotonic()
                 msgs.extend(peer.mav.parse_buffer(data) or ())
             if msgs:
-                received.append((peer, msgs))
+                received.append((peer, _capped(peer, msgs)))
             if not conn.dead and time.monotonic() - conn.heard > IDLE_CLOSE_S:
                 log.warning("%s: closing %s, silent for %.0f s", self.url, peer.name,
                             time.monotonic() - conn.heard)
@@ -329,7 +331,7 @@ class Udp(Endpoint):
             msgs = peer.mav.parse_buffer(data)
             if msgs:
                 received.setdefault(peer, []).extend(msgs)
-        return list(received.items())
+        return [(peer, _capped(peer, msgs)) for peer, msgs in received.items()]
 
     def _forget(self, peer: Peer) -> None:
         self.peers.remove(peer)
@@ -341,6 +343,14 @@ class Udp(Endpoint):
         for peer in list(self.peers):
             self._forget(peer)
         self.sock.close()
+
+
+def _capped(peer: Peer, msgs: list) -> list:
+    """A peer's messages of one poll, at most POLL_MESSAGES_PER_PEER (the rest counted)."""
+    if len(msgs) > POLL_MESSAGES_PER_PEER:
+        peer.flooded += len(msgs) - POLL_MESSAGES_PER_PEER
+        del msgs[POLL_MESSAGES_PER_PEER:]
+    return msgs
 
 
 def open_endpoint(address: Address, make_codec: Callable[[], mavlink.MAVLink]) -> Endpoint:
