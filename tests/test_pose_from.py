@@ -197,7 +197,8 @@ def test_a_real_vehicle_flies_a_virtual_tunnel_and_brakes_at_a_virtual_column(
     world = tunnels.load(tunnel)
     c, s = math.cos(yaw0), math.sin(yaw0)
     checked = 0
-    seen = [f for f in armed if round(f.t * 1000) <= max(client.pos)]
+    last = min(max(client.pos), max(client.att))  # the two arrive in no fixed order
+    seen = [f for f in armed if round(f.t * 1000) <= last]
     for f in seen:
         m, att = client.pos[round(f.t * 1000)], client.att[round(f.t * 1000)]
         dn, de = m.x - p0[0], m.y - p0[1]
