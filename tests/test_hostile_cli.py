@@ -164,9 +164,10 @@ def test_fly_refuses_a_lying_checkpoint_before_it_connects(agent, capsys) -> Non
     assert "takes 3x60x80" in line
 
 
-def test_metadata_with_nan(agent, capsys) -> None:
-    zip_, meta = agent
-    text = json.dumps(meta).replace('"frame_stack": 1', '"frame_stack": NaN')
-    zip_.with_suffix(".json").write_text(text)
-    assert "NaN is not a finite number" in one_line_error(capsys, ["eval", "--policy",
-                                                                    str(zip_)])
+@pytest.mark.parametrize("field", ["frame_stack", "task.dt"])
+def test_metadata_with_nan_where_it_is_flown(agent, capsys, field) -> None:
+    meta = json.loads(json.dumps(agent[1]))
+    where = meta["env"] if field == "frame_stack" else meta["env"]["task"]
+    where[field.split(".")[-1]] = float("nan")
+    line = one_line_error(capsys, ["eval", "--policy", doctored(agent, meta)])
+    assert f"env.{field} must be" in line

@@ -7,6 +7,7 @@ observations of another shape or meaning without a clear error.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 from importlib import resources
 from pathlib import Path
@@ -49,7 +50,7 @@ def read_meta(ckpt: str | Path) -> dict[str, Any]:
         raise ValueError(f"{ckpt}: no metadata file {p.name} beside it; checkpoints must come "
                          "from `bee-sitl train` (which writes both)")
     try:
-        meta = json.loads(p.read_text(), parse_constant=_not_a_number)
+        meta = json.loads(p.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise ValueError(f"{p}: unreadable metadata ({exc}); re-save the checkpoint") from None
     if not isinstance(meta, dict) or meta.get("package") != "bee-sitl" \
@@ -57,11 +58,6 @@ def read_meta(ckpt: str | Path) -> dict[str, Any]:
         raise ValueError(f"{p}: not bee-sitl checkpoint metadata (no 'env' options)")
     _check_env(meta["env"], p)
     return meta
-
-
-def _not_a_number(word: str) -> None:
-    """json's NaN/Infinity extension: refused, as every number read must be finite."""
-    raise json.JSONDecodeError(f"{word} is not a finite number", word, 0)
 
 
 def _check_env(env: dict[str, Any], where: Path) -> None:
@@ -81,8 +77,12 @@ def _check_env(env: dict[str, Any], where: Path) -> None:
     fs = env.get("frame_stack")
     if type(fs) is not int or not 1 <= fs <= 64:
         raise bad("frame_stack", "an integer in [1, 64]")
-    if not isinstance(env.get("task"), dict):
+    task = env.get("task")
+    if not isinstance(task, dict):
         raise bad("task", "an object of task options")
+    for name, v in task.items():  # NaN may stand in the eval stats, never in what is flown
+        if isinstance(v, float) and not math.isfinite(v):
+            raise bad(f"task.{name}", "a finite number")
     if "airframe" in env and not isinstance(env["airframe"], str):
         raise bad("airframe", "a parameter-set name")
 
