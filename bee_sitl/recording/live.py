@@ -10,10 +10,8 @@ the viewer's clock is the sim's. Open Foxglove, "Open connection", ``ws://127.0.
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,7 +19,7 @@ from bee_sitl.config import option
 from bee_sitl.frames import open_session, zenoh_config
 from bee_sitl.progress import interactive
 from bee_sitl.recording.foxglove import Converter, Message
-from bee_sitl.recording.writer import SubscriberConfig, check_key
+from bee_sitl.recording.writer import SubscriberConfig, check_key, serve_until_stopped
 
 HOST = "127.0.0.1"
 
@@ -130,21 +128,11 @@ def run(cfg: ViewConfig) -> int:
     view = View(cfg)
     print(f"view: ws://{HOST}:{view.port} (Foxglove: Open connection -> Foxglove WebSocket), "
           f"Zenoh {', '.join(cfg.zenoh_connect)} {cfg.key}", file=sys.stderr, flush=True)
-    stop = threading.Event()
-    before = {sig: signal.signal(sig, lambda *_: stop.set())
-              for sig in (signal.SIGINT, signal.SIGTERM)}
-    start = time.monotonic()
     try:
-        while not stop.wait(1.0):
-            if cfg.duration is not None and time.monotonic() - start > cfg.duration:
-                break
-            if not quiet:
-                print(f"\rview: {view.live.frames} frames served", end="", file=sys.stderr,
-                      flush=True)
+        serve_until_stopped(cfg, threading.Event(), None if quiet else
+                            lambda: f"view: {view.live.frames} frames served")
     finally:
         view.close()
-        for sig, handler in before.items():  # a caller in-process gets its Ctrl-C back
-            signal.signal(sig, handler)
     c = view.live.converter
     lost = sum(g.lost for g in c.gaps.values())
     print(f"{'' if quiet else chr(10)}view: {view.live.frames} frames, {lost} lost "

@@ -179,10 +179,29 @@ class RecordConfig(SubscriberConfig):
     out: str = field(default="", metadata=option("the .mcap file to write", required=True))
 
 
+def serve_until_stopped(cfg: SubscriberConfig, stop: threading.Event,
+                        progress: Callable[[], str] | None) -> None:
+    """What every subscriber command does while its callbacks work: wait for SIGINT/SIGTERM,
+    ``stop`` or ``cfg.duration`` wall seconds, redrawing ``progress()`` each second; the
+    caller's signal handlers are given back (an in-process caller keeps its Ctrl-C)."""
+    before = {sig: signal.signal(sig, lambda *_: stop.set())
+              for sig in (signal.SIGINT, signal.SIGTERM)}
+    start = time.monotonic()
+    try:
+        while not stop.wait(1.0):
+            if cfg.duration is not None and time.monotonic() - start > cfg.duration:
+                break
+            if progress is not None:
+                print(f"\r{progress()}", end="", file=sys.stderr, flush=True)
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+
+
 def run(cfg: RecordConfig) -> int:
     """Record until SIGINT/SIGTERM (or cfg.duration wall seconds); report what was lost."""
 
-    out, key, duration = cfg.out, cfg.key, cfg.duration
+    out, key = cfg.out, cfg.key
     quiet = cfg.quiet or not interactive()  # a log gets the summary line, not redraws
     check_key(key)  # before the file: a refused key leaves nothing behind
     rec = Recorder(out)
@@ -191,17 +210,9 @@ def run(cfg: RecordConfig) -> int:
     sub = session.declare_subscriber(
         key, lambda s: rec.write(str(s.key_expr), s.payload.to_bytes(),
                                  s.attachment.to_bytes() if s.attachment else None))
-    stop = rec.done  # a signal, or the first failed write
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    start = time.monotonic()
-    try:
-        while not stop.wait(1.0):
-            if duration is not None and time.monotonic() - start > duration:
-                break
-            if not quiet:
-                print(f"\rrecord: {rec.frames} frames -> {out}", end="", file=sys.stderr,
-                      flush=True)
+    try:  # until a signal, the duration, or the first failed write (rec.done)
+        serve_until_stopped(cfg, rec.done, None if quiet else
+                            lambda: f"record: {rec.frames} frames -> {out}")
     finally:
         sub.undeclare()
         session.close()
