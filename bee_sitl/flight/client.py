@@ -13,6 +13,8 @@ import sys
 import time
 from typing import Any
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from vehicle.autopilot import Mode
 from vehicle.autopilot.link import SignatureCheck
 
@@ -28,6 +30,22 @@ class FlyError(RuntimeError):
     def __init__(self, message: str, code: int) -> None:
         super().__init__(message)
         self.code = code
+
+
+class OwnHeartbeat:
+    """Our HEARTBEAT once a wall second on ``conn``, as every MAVLink component sends one (and
+    an autopilot closes a client silent for a minute, or a silent one when it is full)."""
+
+    def __init__(self, conn: Any) -> None:
+        self.conn, self.sent = conn, -float("inf")
+
+    def __call__(self) -> None:
+        if time.monotonic() - self.sent < 1.0:
+            return
+        self.sent = time.monotonic()
+        with contextlib.suppress(OSError, ConnectionError):  # a dead link says so elsewhere
+            self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                         mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
 
 URL_SCHEMES = ("tcp", "tcpin", "udp", "udpin", "udpout", "udpbcast")
@@ -84,7 +102,7 @@ class Link:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
             SignatureCheck(self.conn.mav)  # pymavlink's own check can be poisoned keylessly
         self.last_heartbeat = time.monotonic()
-        self._beat = -float("inf")  # when we last sent our own HEARTBEAT
+        self._heartbeat = OwnHeartbeat(self.conn)
         self.armed = bool(hb.base_mode & 128)
         self.mode = hb.custom_mode
         self.landed_state = 0
@@ -98,15 +116,11 @@ class Link:
         raise ConnectionError(why)
 
     def pump(self) -> None:
-        """Read everything pending; track heartbeat, arming, mode, landed state, crashes.
-        Also our own HEARTBEAT once a second, as every MAVLink component sends one (and an
-        autopilot full of clients lets a new one in by closing a silent one)."""
+        """Read everything pending; track heartbeat, arming, mode, landed state, crashes;
+        send our own HEARTBEAT when one is due."""
         mavlink = self.mavutil.mavlink
-        if time.monotonic() - self._beat > 1.0 and self.closed is None:
-            self._beat = time.monotonic()
-            with contextlib.suppress(OSError, ConnectionError):
-                self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                             mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        if self.closed is None:
+            self._heartbeat()
         while self.closed is None:
             try:
                 m = self.conn.recv_match(blocking=False)

@@ -38,6 +38,7 @@ import numpy as np
 import tunnels
 from bee_sitl.camera import yaw_matrix
 from bee_sitl.config import parse_numbers
+from bee_sitl.flight.client import OwnHeartbeat
 from bee_sitl.flight.config import SimConfig
 from bee_sitl.flight.publisher import FramePublisher
 from bee_sitl.progress import interactive
@@ -168,12 +169,10 @@ class PoseFrom:
         self.connect()
         last_hb = asked = time.monotonic()
         self.request_streams()
-        last_print = beat = 0.0
+        last_print = 0.0
+        heartbeat = OwnHeartbeat(self.conn)
         while not self.stop.is_set():
-            if time.monotonic() - beat > 1.0:  # our own 1 Hz HEARTBEAT, as every component's
-                beat = time.monotonic()
-                self.conn.mav.heartbeat_send(m.MAV_TYPE_ONBOARD_CONTROLLER,
-                                             m.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            heartbeat()
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.1)
             except (OSError, ConnectionError):
