@@ -47,6 +47,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/camera.py
 	$(BIN)/python benchmarks/airframe.py
 	$(BIN)/python benchmarks/env.py
+	$(BIN)/python benchmarks/train.py
 	$(BIN)/python benchmarks/sitl.py
 	$(BIN)/python benchmarks/analyse.py
 	$(BIN)/python benchmarks/gcs_connect.py

@@ -133,3 +133,9 @@ def parse_numbers(text: str, count: int, flag: str, meaning: str) -> tuple[float
         raise ValueError(
             f"{flag} {text!r}: expected {meaning} ({count} numbers, comma-separated)")
     return values
+
+
+def parse_wind(text: str) -> tuple[float, float]:
+    """'0,1' -> (north, east) m/s, the velocity of the air (``--wind`` of sim and eval)."""
+    return parse_numbers(text, 2, "--wind", "NORTH,EAST in m/s (a tunnel runs north: "
+                         "EAST is the crosswind)")

@@ -39,7 +39,7 @@ from bee_sitl.task import (
     velocity_ned,
 )
 from tunnels import Tunnel
-from vehicle import DEFAULT_AIRFRAME
+from vehicle import DEFAULT_AIRFRAME, Wind
 
 
 class BeeTunnelEnv(gym.Env):
@@ -59,13 +59,34 @@ class BeeTunnelEnv(gym.Env):
         vehicle_params: dict | None = None,
         generator_options: dict | None = None,
         airframe: str = DEFAULT_AIRFRAME,
+        wind: Wind | dict | float | Sequence[float] | None = None,
+        pool: Sequence[str] = (),
+        pool_share: float = 0.5,
+        pool_replay: float = 0.0,
     ) -> None:
+        """``wind``: JSBSim's wind (``vehicle.Wind``): a crosswind in m/s, (north, east), or a
+        dict of Wind's fields where any value may be [lo, hi], drawn per episode. ``pool``:
+        tunnel files (generated ones, ``tunnels.pools``) an episode flies instead of one of
+        ``tunnels`` with probability ``pool_share``; with ``pool_replay`` > 0 that share of the
+        draws favours the pool tunnels this env has failed on most (prioritised level replay:
+        weights are each tunnel's smoothed failure rate, (failures + 1) / (episodes + 2)).
+        """
+        if not 0.0 <= pool_share <= 1.0:
+            raise ValueError(f"pool_share {pool_share}: a probability in [0, 1]")
         if spawn not in ("train", "test"):
             raise ValueError(f"spawn {spawn!r}: choose 'train' or 'test'")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r}: only 'rgb_array' is supported")
         self.tunnel_names = tunnels_.parse_spec(tunnels)
         self._tunnels: dict[str, Tunnel] = {n: tunnels_.load(n) for n in self.tunnel_names}
+        self.pool = tuple(str(p) for p in pool)
+        self.pool_share = float(pool_share)
+        self._pool = [tunnels_.load(p) for p in self.pool]
+        if not 0.0 <= pool_replay <= 1.0:
+            raise ValueError(f"pool_replay {pool_replay}: a probability in [0, 1]")
+        self.pool_replay = float(pool_replay)
+        self._pool_runs = np.zeros((len(self._pool), 2))  # episodes, failures per pool tunnel
+        self._pool_index: int | None = None
         self.spawn = spawn
         self.generated = generated
         self.generator_options = dict(generator_options or {})
@@ -75,6 +96,7 @@ class BeeTunnelEnv(gym.Env):
         self.task = task if isinstance(task, Task) else Task(**(task or {}))
         self.render_mode = render_mode
         self.airframe = airframe
+        self.wind = _wind_spec(wind)
         self.scene = Scene(self._tunnels[self.tunnel_names[0]], self.camera_config, self.task,
                            airframe, vehicle_params)
         self.quad = self.scene.quad
@@ -105,17 +127,25 @@ class BeeTunnelEnv(gym.Env):
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         options = options or {}
+        self._pool_index = None  # set when this episode flies a pool tunnel
         if "tunnel" in options:
             name = options["tunnel"]
-            self.scene.tunnel = self._tunnels.get(name) or tunnels_.load(name)
+            if name not in self._tunnels:  # kept: evaluation resets on it again
+                self._tunnels[name] = tunnels_.load(name)
+            self.scene.tunnel = self._tunnels[name]
         elif self.generated:
             self.scene.tunnel = tunnels_.generate(self.np_random, **self.generator_options)
+        elif self._pool and self.np_random.random() < self.pool_share:
+            self._pool_index = self._draw_pool()
+            self.scene.tunnel = self._pool[self._pool_index]
         else:
             self.scene.tunnel = self._tunnels[self.tunnel_names[
                 int(self.np_random.integers(len(self.tunnel_names)))]]
         start = options.get("position")
         p0 = np.asarray(start, dtype=np.float64) if start is not None \
             else self.tunnel.sample_spawn(self.np_random, options.get("spawn", self.spawn))
+        self.quad.set_wind(self._draw_wind(options.get("wind", self.wind)),
+                           np.random.default_rng(int(self.np_random.integers(2**63))))
         self.quad.reset(position=p0, velocity=(0.0, 0.0, 0.0), yaw=HEADING, on_ground=False)
         self.target = self.task.initial_target()
         self.steps = 0
@@ -147,6 +177,8 @@ class BeeTunnelEnv(gym.Env):
             reward = task.out_of_bounds_reward
         truncated = self.outcome is Outcome.TIMEOUT
         terminated = self.outcome is not None and not truncated
+        if self.outcome is not None and self._pool_index is not None:
+            self._pool_runs[self._pool_index] += (1.0, self.outcome is not Outcome.SUCCESS)
         self.scene.render(obs_out=self._frames.newest())
         return self._frames.array.copy(), float(reward), terminated, truncated, self._info()
 
@@ -159,6 +191,21 @@ class BeeTunnelEnv(gym.Env):
                             self.quad.state.euler[2])
 
     # ---- helpers ---------------------------------------------------------------------------
+    def _draw_pool(self) -> int:
+        n = len(self._pool)
+        if self.pool_replay > 0.0 and self.np_random.random() < self.pool_replay:
+            episodes, failures = self._pool_runs.T
+            w = (failures + 1.0) / (episodes + 2.0)
+            return int(self.np_random.choice(n, p=w / w.sum()))
+        return int(self.np_random.integers(n))
+
+    def _draw_wind(self, spec: dict[str, Any] | Any) -> Wind | None:
+        if spec is None or isinstance(spec, Wind):
+            return spec
+        spec = _wind_spec(spec)
+        return Wind(**{k: float(self.np_random.uniform(*v)) if isinstance(v, list) else v
+                       for k, v in (spec or {}).items()})
+
     def _info(self) -> dict[str, Any]:
         s = self.quad.state
         return {
@@ -176,6 +223,30 @@ class BeeTunnelEnv(gym.Env):
         return {
             "tunnels": list(self.tunnel_names), "spawn": self.spawn, "generated": self.generated,
             "camera": asdict(self.camera_config), "frame_stack": self.frame_stack,
-            "task": self.task.to_dict(), "airframe": self.airframe,
+            "task": self.task.to_dict(), "airframe": self.airframe, "wind": self.wind,
+            "pool": len(self.pool), "pool_share": self.pool_share,
+            "pool_replay": self.pool_replay,
         }
+
+
+def _wind_spec(wind: Any) -> dict[str, Any] | None:
+    """The env's wind option as a JSON-able dict of Wind fields (values or [lo, hi])."""
+    if wind is None:
+        return None
+    if isinstance(wind, Wind):
+        return wind.to_dict()
+    if not isinstance(wind, dict):
+        return Wind.parse(wind).to_dict()  # type: ignore[union-attr]
+    out: dict[str, Any] = {}
+    for k, v in wind.items():
+        if isinstance(v, (list, tuple)):
+            lo, hi = (float(x) for x in v)
+            if not lo <= hi:
+                raise ValueError(f"wind {k}: range [{lo}, {hi}] must have lo <= hi")
+            Wind(**{k: lo}), Wind(**{k: hi})  # each end must be a valid value
+            out[k] = [lo, hi]
+        else:
+            out[k] = float(v)
+    Wind(**{k: (v[0] if isinstance(v, list) else v) for k, v in out.items()})  # names
+    return out
 

@@ -13,7 +13,7 @@ import tunnels
 from bee_sitl.camera import CameraConfig, FlowCamera, Frame
 from bee_sitl.task import PAPER_TASK, Task
 from tunnels import Tunnel
-from vehicle import DEFAULT_AIRFRAME, Quadrotor, load_params
+from vehicle import DEFAULT_AIRFRAME, Quadrotor, Wind, load_params
 
 
 class Scene:
@@ -21,13 +21,16 @@ class Scene:
 
     def __init__(self, tunnel: Tunnel, camera: CameraConfig | None = None,
                  task: Task = PAPER_TASK, airframe: str = DEFAULT_AIRFRAME,
-                 vehicle_params: dict | None = None) -> None:
+                 vehicle_params: dict | None = None, wind: Wind | None = None,
+                 seed: int = 0) -> None:
         """``airframe``: a parameter set by name or path (``vehicle.airframe.params``), with
-        ``vehicle_params`` (ArduPilot names and units) over it."""
+        ``vehicle_params`` (ArduPilot names and units) over it; ``wind`` (JSBSim's, gusts
+        drawn from ``seed``) from the vehicle's next reset on."""
         self.tunnel = tunnel
         params = load_params(airframe)
         params.update({k.upper(): float(v) for k, v in (vehicle_params or {}).items()})
         self.quad = Quadrotor(params)
+        self.quad.set_wind(wind, np.random.default_rng(seed))
         task.check_period(self.quad.control_period)
         self.camera = FlowCamera(camera or CameraConfig())
 

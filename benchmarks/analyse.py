@@ -1,10 +1,11 @@
 """SHAP analysis wall time: a 600-frame flight explained by the four shipped agents, 2 cores.
 
 Run: python benchmarks/analyse.py [--frames N] [--jobs J] [--engine batched|shap]
-                                  [--figures DIR]
+                                  [--figures DIR] [--agents paper|robust]
 Target: <= 60 s for 600 frames, background 10 % of them, four agents (agent0..3), 2 cores.
 The frames come from flying the in-process env (tunnel "basic", test spawns) with agent 0's
-deterministic policy, episode after episode, until there are enough; the flight is timed
+deterministic policy (of the --agents set, default the paper recipe's), episode after episode,
+until there are enough; the flight is timed
 separately. Prints the seconds, the additivity check and the finding's numbers (as JSON).
 --figures also writes the paper's figure, the per-agent figure and the animation.
 The measured results are in README.md ("The finding, measured", "Benchmarks") and
@@ -23,13 +24,13 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 import numpy as np
 
 
-def fly(n_frames: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def fly(n_frames: int, seed: int = 0, which: str = "paper") -> tuple[np.ndarray, np.ndarray]:
     """(N, C, H, W) observations and (N, 4) poses (x, y, z, yaw) of agent 0's flights."""
     from bee_sitl.env import BeeTunnelEnv
     from bee_sitl.learning.checkpoint import env_kwargs, load_policy, shipped_agents
     from bee_sitl.learning.evaluate import policy_actor
 
-    model, meta = load_policy(shipped_agents()[0])
+    model, meta = load_policy(shipped_agents(which)[0])
     act = policy_actor(model)
     env = BeeTunnelEnv(tunnels="basic", spawn="test", **env_kwargs(meta))  # its own airframe
     obs_list, poses = [], []
@@ -55,6 +56,8 @@ def main() -> None:
     ap.add_argument("--engine", default="batched", choices=("batched", "shap"))
     ap.add_argument("--sigma", type=float, default=1.0)
     ap.add_argument("--figures", help="folder for the figures and the GIF (default: none)")
+    ap.add_argument("--agents", default="paper", choices=("paper", "robust"),
+                    help="which shipped set flies and is explained")
     args = ap.parse_args()
 
     from bee_sitl.attention.agents import analyse_agents
@@ -62,9 +65,9 @@ def main() -> None:
     from bee_sitl.learning.checkpoint import shipped_agents
 
     t0 = time.perf_counter()
-    obs, poses = fly(args.frames)
+    obs, poses = fly(args.frames, which=args.agents)
     t_fly = time.perf_counter() - t0
-    agents = shipped_agents()
+    agents = shipped_agents(args.agents)
     t0 = time.perf_counter()
     res = analyse_agents(agents, obs, background=0.1, sigma=args.sigma, seed=0, jobs=args.jobs,
                          engine=args.engine, progress=False)

@@ -1,100 +1,71 @@
-"""Pick each trained agent's checkpoint by validation and copy it into the package.
+"""Copy a training run's best.zip checkpoints into the package, without optimizer state.
 
-    bee-sitl train --agents 4 --epochs 100 --out runs/paper --save-every-epoch
-    python scripts/ship_agents.py --run runs/paper
+    bee-sitl train --recipe robust --out runs/robust
+    python scripts/ship_agents.py --run runs/robust --set robust
 
-Why selection: PPO's deterministic policy swings from epoch to epoch (see the success curves
-in the README), so the last epoch is not the best one. For each agent, the epochs whose
-per-epoch evaluation succeeded in >= 95 % of its episodes are candidates (the latest --max
-of them); each candidate is validated on the *training* spawn regions with seeds the test
-evaluation never uses, and the best mean success (latest epoch on ties) is shipped. The
-shipped agents are then judged by `bee-sitl eval` on the test spawns, as any checkpoint.
+`bee-sitl train` itself keeps each agent's best.zip: the epoch with the best validation
+(training spawn regions with seeds no test uses, and for the robust recipe generated
+validation tunnels; success rate, then mean progress, the latest epoch on ties). This script
+only strips the optimizer's state (the file shrinks to 40 %) and writes the set's README. The
+shipped agents are then judged by `bee-sitl eval` on the test spawns, like any checkpoint.
+(The paper set in bee_sitl/agents/ was picked before training kept best.zip, by a separate
+validation of per-epoch checkpoints recorded in each agent's .json.)
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import sys
 from pathlib import Path
 
 from bee_sitl.learning.checkpoint import (
-    SHIPPED,
-    env_kwargs,
+    AGENT_SETS,
     load_policy,
     read_meta,
     save_for_shipping,
     write_meta,
 )
-from bee_sitl.learning.evaluate import policy_actor, run_episodes, summarise
-from bee_sitl.progress import bar
 
-PACKAGE_AGENTS = Path(__file__).resolve().parents[1] / "bee_sitl" / SHIPPED
-VALIDATION_SEED = 10_000  # never used by the per-epoch or the test evaluation
-
-
-def candidates(folder: Path, threshold: float, most: int) -> list[int]:
-    with (folder / "eval.csv").open() as fh:
-        rows = list(csv.DictReader(fh))
-    good = [int(r["epoch"]) for r in rows if float(r["success_rate"]) >= threshold]
-    return good[-most:] if good else [int(rows[-1]["epoch"])]
-
-
-def validate(ckpt: Path, episodes: int, seed: int) -> dict:
-    model, meta = load_policy(ckpt)
-    env = meta["env"]
-    eps = run_episodes(policy_actor(model), env["tunnels"], episodes, seed=seed, spawn="train",
-                       env_kwargs=env_kwargs(meta))
-    return summarise(eps)
+PACKAGE = Path(__file__).resolve().parents[1] / "bee_sitl"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--run", default="runs/paper", help="a `bee-sitl train` --out folder")
-    ap.add_argument("--episodes", type=int, default=16, help="validation episodes per tunnel")
-    ap.add_argument("--threshold", type=float, default=0.95)
-    ap.add_argument("--max", type=int, default=12, help="candidates per agent")
-    ap.add_argument("--out", default=str(PACKAGE_AGENTS))
+    ap.add_argument("--run", default="runs/robust", help="a `bee-sitl train` --out folder")
+    ap.add_argument("--set", default="robust", choices=tuple(AGENT_SETS),
+                    help="which shipped set to (re)write")
+    ap.add_argument("--out", help="folder to write (default: the set's package folder)")
     args = ap.parse_args()
-    run, out = Path(args.run), Path(args.out)
+    run = Path(args.run)
+    out = Path(args.out) if args.out else PACKAGE / AGENT_SETS[args.set]
     out.mkdir(parents=True, exist_ok=True)
-    agents = sorted(p for p in run.glob("agent*") if (p / "eval.csv").is_file())
+    agents = sorted(p for p in run.glob("agent*") if (p / "best.zip").is_file())
+    if not agents:
+        sys.exit(f"ship_agents: error: {run}: no agent*/best.zip; give the --out folder of a "
+                 "finished `bee-sitl train` run")
     for folder in agents:
-        agent = int(folder.name[len("agent"):])
-        scores = {}
-        epochs = candidates(folder, args.threshold, args.max)
-        with bar(len(epochs), folder.name, "ckpt") as b:
-            for epoch in epochs:
-                s = validate(folder / f"epoch{epoch:03d}.zip", args.episodes,
-                             VALIDATION_SEED + agent)
-                scores[epoch] = (s["all"]["success_rate"], epoch)
-                b.update()
-        best = max(scores, key=lambda e: scores[e])
-        src = folder / f"epoch{best:03d}.zip"
-        dst = out / f"agent{agent}.zip"
-        save_for_shipping(load_policy(src)[0], dst)  # without the optimizer's state
+        src = folder / "best.zip"
+        dst = out / f"{folder.name}.zip"
+        save_for_shipping(load_policy(src)[0], dst)
         meta = read_meta(src)
-        meta["selection"] = {
-            "rule": __doc__.split("\n\n")[2].replace("\n", " ").strip(),
-            "epoch": best, "validation_success": {str(e): v[0] for e, v in scores.items()},
-            "validation_episodes_per_tunnel": args.episodes,
-            "command": "python scripts/ship_agents.py " + " ".join(sys.argv[1:])}
+        meta["shipped"] = {"from": f"{folder.name}/best.zip", "command":
+                           "python scripts/ship_agents.py " + " ".join(sys.argv[1:])}
         meta.pop("git_commit", None)
         write_meta(dst, **{k: v for k, v in meta.items() if k not in ("package", "version")})
-        print(f"{folder.name}: shipped epoch {best} (validation success "
-              f"{scores[best][0]:.0%}) -> {dst}")
-    first = json.loads((agents[0] / "last.json").read_text())
+        v = meta["validation"]
+        print(f"{folder.name}: epoch {meta['epoch']} (validation success "
+              f"{v['summary']['success_rate']:.0%} of {v['episodes']}) -> {dst}")
+    first = read_meta(agents[0] / "best.zip")
     (out / "README.md").write_text(
-        "# Shipped agents\n\nFour independently seeded PPO agents trained with the paper's "
-        f"settings on the `{first['env'].get('airframe', 'quad450-unshaped')}` airframe by\n\n"
-        "    " + first["command"] + "\n\nand picked by validation with\n\n    python "
-        "scripts/ship_agents.py " + " ".join(sys.argv[1:]) + "\n\n(see that script for the "
-        "rule). Each `.json` "
-        "holds the env options (camera, task, airframe), seed, training command and selection "
-        "(with the selection's own command); "
-        "the `.zip` files carry no optimizer state.\n")
+        f"# Shipped agents: the {first.get('recipe', 'paper')} recipe\n\n"
+        f"{len(agents)} independently seeded PPO agents trained on the "
+        f"`{first['env']['airframe']}` airframe by\n\n    {first['command']}\n\n"
+        "each the `best.zip` its training kept (see `bee_sitl/learning/train.py`), copied "
+        "without optimizer state by\n\n    python scripts/ship_agents.py "
+        + " ".join(sys.argv[1:]) + "\n\nEach `.json` holds the env options (camera, task, "
+        "airframe, wind and tunnel pool while training), seed, training command and the "
+        "validation that chose the epoch.\n")
 
 
 if __name__ == "__main__":

@@ -133,3 +133,34 @@ def test_options_frame_stack_camera_generated_and_render() -> None:
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
     with pytest.raises(ValueError, match="spawn"):
         BeeTunnelEnv(spawn="middle")
+
+
+def test_pool_replay_favours_the_tunnels_failed_most() -> None:
+    pool = [str(p) for p in tunnels.benchmark(4)]
+    env = BeeTunnelEnv(tunnels="basic", pool=pool, pool_share=1.0, pool_replay=1.0)
+    env._pool_runs[:] = [[10, 0], [10, 10], [10, 0], [10, 0]]  # episodes, failures
+    names = []
+    for seed in range(700):
+        env.reset(seed=seed)
+        names.append(env.tunnel.name)
+    # weights (failures + 1) / (episodes + 2): 11/12 against 1/12 for each of the others
+    assert abs(names.count("bench001") - 700 * 11 / 14) < 60
+    uniform = BeeTunnelEnv(tunnels="basic", pool=pool, pool_share=1.0)
+    uniform._pool_runs[:] = env._pool_runs
+    counts = []
+    for seed in range(400):
+        uniform.reset(seed=seed)
+        counts.append(uniform.tunnel.name)
+    assert abs(counts.count("bench001") - 100) < 35
+    # an episode on a pool tunnel is counted when it ends, with its outcome
+    env._pool_runs[:] = 0
+    env.reset(seed=1)
+    i = pool.index(str(tunnels.BENCHMARK_DIR / f"{env.tunnel.name}.toml"))
+    done, info = False, {}
+    while not done:
+        _, _, term, trunc, info = env.step(np.array([1.0, 1.0], np.float32))  # into a wall
+        done = term or trunc
+    assert env._pool_runs[i].tolist() == [1.0, float(info["outcome"] != "success")]
+    assert env._pool_runs.sum(axis=0).tolist() == env._pool_runs[i].tolist()
+    with pytest.raises(ValueError, match="pool_replay"):
+        BeeTunnelEnv(pool=pool, pool_replay=2.0)

@@ -64,14 +64,23 @@ def test_train_resumes_and_checkpoints_carry_metadata(tmp_path: Path) -> None:
         rows = list(csv.DictReader(fh))
     assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
     assert [int(r["timesteps"]) for r in rows] == [64, 128, 192]
-    meta = read_meta(tmp_path / "agent0" / "final.zip")
-    assert meta["epoch"] == 3 and meta["env"]["camera"]["width"] == 80
-    assert meta["seed"] == 0 and meta["package"] == "bee-sitl"
+    assert all(float(r["rollout_s"]) > 0 and float(r["update_s"]) > 0 for r in rows)
+    last = read_meta(tmp_path / "agent0" / "last.zip")
+    assert last["epoch"] == 3 and last["env"]["camera"]["width"] == 80
+    assert last["seed"] == 0 and last["package"] == "bee-sitl" and last["recipe"] == "paper"
     assert (tmp_path / "agent0" / "tb").is_dir()
+    # best.zip: the epoch with the best validation (success, then progress), latest on ties
+    scores = [(float(r["success_rate"]), float(r["mean_progress"]), int(r["epoch"]))
+              for r in rows]
+    best = read_meta(tmp_path / "agent0" / "best.zip")
+    assert best["epoch"] == max(scores)[2]
+    v = best["validation"]
+    assert v["seed"] == 10_000 and v["episodes"] == 1  # training spawns, not the test seeds
+    assert v["score"][0] == pytest.approx(float(rows[best["epoch"] - 1]["success_rate"]))
 
     # eval: table, JSON and trajectory figures
     out = tmp_path / "eval"
-    assert main(["eval", "--policy", str(tmp_path / "agent0" / "final.zip"), "--episodes", "2",
+    assert main(["eval", "--policy", str(tmp_path / "agent0" / "best.zip"), "--episodes", "2",
                  "--out", str(out)]) == 0
     res = json.loads((out / "eval.json").read_text())
     s = res["summary"]["basic"]
@@ -105,3 +114,120 @@ def test_eval_bad_policy_is_one_line(capsys: pytest.CaptureFixture) -> None:
     err = capsys.readouterr().err.strip()
     assert err == ("bee-sitl eval: error: nope.zip: no such checkpoint; give the path to a .zip "
                    "written by `bee-sitl train`")
+
+
+def test_recipes() -> None:
+    paper, robust = TrainConfig().plan(), TrainConfig(recipe="robust").plan()
+    assert paper.ppo == PAPER_PPO and paper.n_envs == 1 and paper.steps_per_epoch == 1024
+    assert paper.epochs == 100 and not paper.anneal_lr and paper.wind is None
+    assert paper.pool == 0 and paper.validate_every == 1
+    assert robust.n_envs > 1 and robust.anneal_lr and robust.pool and robust.wind
+    assert robust.steps_per_epoch % robust.n_envs == 0
+    assert TrainConfig().folder == Path("runs/paper")
+    assert TrainConfig(recipe="robust").folder == Path("runs/robust")
+    assert TrainConfig(epochs=7, steps_per_epoch=512).plan().epochs == 7
+    with pytest.raises(ValueError, match="multiple of the robust recipe's 8 envs"):
+        TrainConfig(recipe="robust", steps_per_epoch=100).plan()
+    assert TrainConfig().identity() != TrainConfig(recipe="robust").identity()
+
+
+@pytest.mark.slow
+def test_robust_recipe_trains_on_generated_tunnels_in_wind(tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    from bee_sitl.learning import recipes
+
+    small = dataclasses.replace(recipes.RECIPES["robust"], pool=2, validation_pool=2,
+                                validate_every=2)
+    monkeypatch.setitem(recipes.RECIPES, "robust", small)
+    cfg = TrainConfig(recipe="robust", out=str(tmp_path), agents=1, epochs=2,
+                      steps_per_epoch=64, tunnels="basic", eval_episodes=1,
+                      ppo={"batch_size": 32, "n_epochs": 1})
+    best = train_agent(cfg, 0)
+    meta = read_meta(best)
+    assert meta["recipe"] == "robust" and meta["env"]["wind"] == small.wind
+    assert meta["env"]["pool"] == 2 and meta["validation"]["episodes"] == 1 + 2
+    assert len(list((tmp_path / "tunnels" / "train").glob("*.toml"))) == 2
+    with (tmp_path / "agent0" / "eval.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["epoch"]) for r in rows] == [2] and "success_generated" in rows[0]
+
+
+def test_eval_on_the_generated_benchmark_and_in_wind(tmp_path: Path) -> None:
+    from bee_sitl.learning.checkpoint import default_policy
+
+    out = tmp_path / "gen"
+    assert main(["eval", "--policy", str(default_policy()), "--generated", "2", "--episodes",
+                 "1", "--wind", "0,1", "--out", str(out)]) == 0
+    res = json.loads((out / "eval.json").read_text())
+    assert set(res["summary"]) == {"generated", "all"}
+    assert res["summary"]["generated"]["episodes"] == 2
+    assert set(res["generated_tunnels"]) == {"bench000", "bench001"}
+    assert res["wind"]["east"] == 1.0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "eval.json", "trajectories.npz", "trajectories_bench000.png", "trajectories_bench001.png"]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_workers_too(tmp_path: Path) -> None:
+    import contextlib
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bee_sitl.cli", "train", "--out", str(tmp_path), "--agents", "2",
+         "--epochs", "50", "--steps-per-epoch", "64", "--tunnels", "basic"],
+        stderr=subprocess.PIPE, text=True)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "agent1" / "eval.csv").is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        workers = [c for c in _children(proc.pid)
+                   if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+        assert len(workers) == 2
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 130
+        assert "interrupted" in proc.stderr.read()
+        time.sleep(0.5)
+        assert not [w for w in workers if Path(f"/proc/{w}").exists()
+                    and "Z" not in Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1][:3]]
+    finally:
+        proc.kill()
+        proc.wait()
+        for w in workers:  # never leave one behind, even when the test fails
+            with contextlib.suppress(OSError):
+                os.kill(w, signal.SIGKILL)
+
+
+def test_parallel_evaluation_runs_the_same_episodes() -> None:
+    from bee_sitl.learning.checkpoint import default_policy, env_kwargs, load_policy
+    from bee_sitl.learning.evaluate import policy_actor, run_episodes, run_parallel
+
+    model, meta = load_policy(default_policy())
+    kw = {**env_kwargs(meta), "wind": {"east": 0.5}}
+    one = run_episodes(policy_actor(model), ["basic", "narrow"], 3, seed=5, env_kwargs=kw,
+                       batch=2)
+    shards: list[int] = []
+    two = run_parallel(str(default_policy()), ["basic", "narrow"], 3, seed=5, env_kwargs=kw,
+                       jobs=2, shard=2, on_shard=shards.append)
+    assert sorted(shards) == [2, 2, 2]
+    assert [(e.tunnel, e.seed, e.outcome, e.steps) for e in one] == \
+        [(e.tunnel, e.seed, e.outcome, e.steps) for e in two]
+    assert all(np.array_equal(a.trajectory, b.trajectory) for a, b in zip(one, two, strict=True))

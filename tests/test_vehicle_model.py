@@ -138,3 +138,24 @@ def test_motor_lag_is_first_order_with_30_ms():
     t = np.arange(1, 31) / 300
     expected = target * (1 - np.exp(-t / 0.030))
     np.testing.assert_allclose(samples, expected, rtol=1e-9)
+
+
+def test_reset_after_a_flight_is_bit_identical() -> None:
+    """JSBSim's IC setters convert through the IC location left before: one pass of them
+    landed within an ulp of the spawn, not on the same bits, after a flight elsewhere."""
+    from vehicle import Quadrotor
+
+    q = Quadrotor()
+
+    def first_step(p: tuple[float, float, float]) -> np.ndarray:
+        q.reset(position=p, yaw=0.0)
+        q.set_velocity_target((0.075, 0.03), 1.5, frame="ned", yaw=0.0)
+        q.advance(0.05)
+        return q.state.position.copy()
+
+    a = first_step((-4.78, -0.56, -1.5))
+    q.set_velocity_target((2.0, 1.0), 1.5, frame="ned", yaw=0.0)
+    for _ in range(40):
+        q.advance(0.05)
+    first_step((3.3, 22.1, -1.5))
+    assert np.array_equal(first_step((-4.78, -0.56, -1.5)), a)

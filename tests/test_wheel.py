@@ -56,11 +56,13 @@ def test_the_wheel_carries_the_data_the_main_job_reads(installed: Path, tmp_path
                         "from bee_sitl.learning.checkpoint import shipped_agents;"
                         "from vehicle.airframe.params import load_params;"
                         "print(bee_sitl.__file__); print(len(tunnels.load('basic').columns));"
-                        "print(len(shipped_agents())); print(len(load_params()))")
+                        "print(len(shipped_agents())); print(len(load_params()));"
+                        "print(len(shipped_agents('robust'))); print(len(tunnels.benchmark()))")
     assert res.returncode == 0, res.stderr
-    where, _columns, agents, params = res.stdout.split()
+    where, _columns, agents, params, robust, bench = res.stdout.split()
     assert Path(where).is_relative_to(installed)  # not the checkout's editable install
     assert int(agents) == 4 and int(params) > 0
+    assert int(robust) == 4 and int(bench) == 64  # the robust set, the generated benchmark
 
 
 @pytest.mark.parametrize("entry", ["console script", "scripts/sitl.py"])

@@ -13,10 +13,12 @@ from .fields import MAX_BAFFLE_VERTICES, MAX_BAFFLES, MAX_COLUMNS, MAX_FILE_BYTE
 from .generator import dumps, generate, passable, save
 from .loader import TUNNEL_DIR, available, from_dict, load, resolve
 from .model import FLOOR, SKY, Column, Primitives, SpawnRegion, Tunnel, TunnelError, hit_name
+from .pools import BENCHMARK_DIR, benchmark
 from .raycast import cast
 from .spec import parse_spec
 
 __all__ = [
+    "BENCHMARK_DIR",
     "FLOOR",
     "MAX_BAFFLES",
     "MAX_BAFFLE_VERTICES",
@@ -32,6 +34,7 @@ __all__ = [
     "Tunnel",
     "TunnelError",
     "available",
+    "benchmark",
     "cast",
     "clearance_map",
     "collides",

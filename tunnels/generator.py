@@ -1,4 +1,4 @@
-"""Seeded procedural tunnels, guaranteed passable, for testing agents on tunnels they never saw.
+"""Seeded procedural tunnels, guaranteed passable, for training and testing on tunnels never seen.
 
 Passable means: a sphere of radius ``clearance`` at flight height can move from the spawn
 region to beyond the goal line, checked by a flood fill over a 5 cm grid of exact clearances.
@@ -29,23 +29,34 @@ def generate(
     n_columns: int | tuple[int, int] = (2, 4),
     diameter: tuple[float, float] = (0.5, 1.6),
     elliptic: bool = True,
+    ellipticity: float = 1.5,
+    n_baffles: int | tuple[int, int] = 0,
+    baffle_depth: tuple[float, float] = (0.25, 0.45),
+    baffle_base: tuple[float, float] = (2.0, 4.5),
+    placement: tuple[float, float] = (0.0, 1.0),
     clearance: float = 0.45,
+    check_resolution: float = 0.05,
     wall_height: float = 3.0,
     flight_height: float = 1.5,
     name: str = "generated",
     max_tries: int = 200,
 ) -> Tunnel:
-    """A random straight tunnel with columns, laid out like the paper's (walls from x = -5).
+    """A random straight tunnel with columns and baffles, laid out like the paper's.
 
-    The goal line is 5 m before the walls end, as in the paper; the tunnel is centred on y = 0.
+    Walls from x = -5, the goal line 5 m before they end, centred on y = 0. Columns have
+    both axes drawn from ``diameter`` (``elliptic``; else round), their ratio at most
+    ``ellipticity``. Their x is drawn in the ``placement`` fraction of
+    [0, goal). Baffles are triangles on a random wall, ``baffle_depth`` of the width deep,
+    ``baffle_base`` m wide at the wall, as the paper's tunnel 6. The passage is checked on a
+    grid of ``check_resolution`` m (a coarser one is faster and, with the 0.45 m clearance,
+    still leaves more than the vehicle's 0.34 m radius at its half-diagonal).
     """
     x0, x1 = -5.0, -5.0 + length
     goal = x1 - 5.0
     for _ in range(max_tries):
         w = _draw(rng, width)
         half = 0.5 * w
-        n = int(rng.integers(n_columns[0], n_columns[1] + 1)) if isinstance(n_columns, tuple) \
-            else int(n_columns)
+        n = _count(rng, n_columns)
         spawn_half = max(min(1.0, half - clearance - 0.1), 0.05)
         data: dict[str, Any] = {
             "name": name,
@@ -58,24 +69,42 @@ def generate(
             "spawn": {"train": {"x": [-5.0, -1.0], "y": [-spawn_half, spawn_half]},
                       "test": {"x": [-4.0, -3.0], "y": [-0.5 * spawn_half, 0.5 * spawn_half]}},
         }
+        xa, xb = placement[0] * goal, placement[1] * goal
         for _ in range(n):
             dx = _draw(rng, diameter)
-            dy = _draw(rng, diameter) if elliptic else dx
+            dy = dx
+            if elliptic:  # the other axis from the same range, at most `ellipticity` times off
+                dy = min(max(_draw(rng, diameter), dx / ellipticity), dx * ellipticity)
             data["columns"].append({
-                "x": float(rng.uniform(0.0, goal)),
+                "x": float(rng.uniform(xa, xb)),
                 "y": float(rng.uniform(-half + 0.1, half - 0.1)),
                 "dx": round(dx, 3), "dy": round(dy, 3),
             })
+        baffles = []
+        for _ in range(_count(rng, n_baffles)):
+            base = _draw(rng, baffle_base)
+            xc = float(rng.uniform(max(xa, 1.0 + 0.5 * base), max(xb, 1.0 + 0.5 * base)))
+            side = half if rng.random() < 0.5 else -half
+            tip = side - np.sign(side) * _draw(rng, baffle_depth) * w
+            baffles.append({"vertices": [[xc - 0.5 * base, side], [xc, tip],
+                                         [xc + 0.5 * base, side]]})
+        if baffles:
+            data["baffles"] = baffles
         try:
             tunnel = from_dict(data, source=f"generated tunnel {name!r}")
         except TunnelError:
             continue  # overlapping columns or a column in the spawn region: draw again
-        if passable(tunnel, clearance):
+        if passable(tunnel, clearance, check_resolution):
             return tunnel
     raise TunnelError(
-        f"generator: no passable tunnel in {max_tries} tries with width {width} and "
-        f"{n_columns} columns; widen the tunnel, use fewer or smaller columns"
+        f"generator: no passable tunnel in {max_tries} tries with width {width}, "
+        f"{n_columns} columns and {n_baffles} baffles; widen the tunnel, use fewer or "
+        "smaller obstacles"
     )
+
+
+def _count(rng: np.random.Generator, value: int | tuple[int, int]) -> int:
+    return int(rng.integers(value[0], value[1] + 1)) if isinstance(value, tuple) else int(value)
 
 
 def passable(tunnel: Tunnel, clearance: float, resolution: float = 0.05) -> bool:

@@ -20,7 +20,7 @@ import numpy as np
 from bee_sitl.attention.engine import ENGINES
 from bee_sitl.config import option
 from bee_sitl.jsonfile import write_json
-from bee_sitl.learning.checkpoint import read_meta
+from bee_sitl.learning.checkpoint import AGENT_SETS, read_meta
 from bee_sitl.recording.reader import Recording, read
 
 
@@ -82,7 +82,11 @@ class AnalyseConfig:
     recording: str = field(default="", metadata=option(
         "an .mcap file from `bee-sitl record` / sitl.py --record", flag="recording"))
     policy: tuple[str, ...] = field(default=(), metadata=option(
-        "a checkpoint; give it once per agent (default: the shipped four)", repeat=True))
+        "a checkpoint; give it once per agent (default: the shipped four of --agents)",
+        repeat=True))
+    agents: str = field(default="paper", metadata=option(
+        "which shipped set explains without --policy: the paper recipe's or the robust "
+        "recipe's", choices=tuple(AGENT_SETS)))
     out: str = field(default="figures", metadata=option("output folder"))
     background: int | None = field(default=None, metadata=option(
         "background frames (default: 10 %% of the flown frames)", parse=int, minimum=1))
@@ -111,7 +115,7 @@ def run(cfg: AnalyseConfig) -> dict[str, Any]:
     from bee_sitl.learning.checkpoint import shipped_agents
     from bee_sitl.viz import plots
 
-    policies = list(cfg.policy) or [str(p) for p in shipped_agents()]
+    policies = list(cfg.policy) or [str(p) for p in shipped_agents(cfg.agents)]
     recording, out, tunnel, background = cfg.recording, cfg.out, cfg.tunnel, cfg.background
     sigma, seed, jobs, edge_px, engine = cfg.sigma, cfg.seed, cfg.jobs, cfg.edge_px, cfg.engine
     if not policies:

@@ -58,7 +58,8 @@ class JsonPhysics:
         tunnel = tunnels.load(opt.tunnel)
         self.scene = Scene(tunnel, opt.camera,
                            airframe=opt.airframe,
-                           vehicle_params={"SIM_RATE_HZ": FRAME_RATE_HZ})
+                           vehicle_params={"SIM_RATE_HZ": FRAME_RATE_HZ},
+                           wind=opt.wind_model(), seed=opt.seed)
         self.quad = self.scene.quad
         rng = np.random.default_rng(opt.seed)
         self.spawn = tunnel.sample_spawn(rng, opt.spawn)
@@ -170,7 +171,7 @@ class JsonPhysics:
             "position": s.position.tolist(),
             "quaternion": s.quaternion.tolist(),
             "velocity": s.velocity.tolist(),
-            "velocity_wind": [0.0, 0.0, 0.0],
+            "velocity_wind": self.quad.air_velocity().tolist(),
         }
         down = float(s.R_world_from_body[2, 2])  # body z (down) against world down
         if down > 0.1:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from bee_sitl.config import option
-from bee_sitl.flight.config import DEFAULT_HOME, parse_home
+from bee_sitl.flight.config import DEFAULT_HOME, GUST_OPTION, STILL_AIR, WIND_OPTION, parse_home
 from bee_sitl.frames import ZENOH_CONFIG_OPTION, parse_vehicle
 
 
@@ -82,6 +82,8 @@ class LaunchConfig:
     foxglove: int | None = field(default=None, metadata=option(
         "also serve the flight live to Foxglove on ws://127.0.0.1:PORT (bee-sitl view)",
         parse=int, minimum=1))
+    wind: tuple[float, float] = field(default=STILL_AIR, metadata=option(**WIND_OPTION))
+    gust: float = field(default=0.0, metadata=option(**GUST_OPTION))
     out: str = field(default="figures", metadata=option("folder for the trajectory figure"))
     zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
     zenoh_config_fly: str | None = field(default=None, metadata=option(**{
@@ -152,6 +154,8 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
                               "--start", args.start, "--seed", str(args.seed),
                               "--airframe", env_kwargs(meta)["airframe"], "--vehicle",
                               args.vehicle, "--size", f"{cam['width']}x{cam['height']}",
+                              "--wind", ",".join(f"{v:.9g}" for v in args.wind),
+                              "--gust", f"{args.gust:.9g}",
                               "--quiet", *timing, *zcfg["sim"]]
                              + (["--log-magnitude"] if cam.get("log_magnitude") else []))
         recorder = None

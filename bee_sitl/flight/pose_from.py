@@ -291,6 +291,9 @@ def build(opt: SimConfig, link_timeout: float = LINK_TIMEOUT_S) -> PoseFrom:
     """The loop for a sim config: its tunnel, camera, airframe's radius, spawn, Zenoh keys."""
     if not opt.pose_from:
         raise ValueError("--pose-from: give the autopilot's MAVLink URL")
+    if opt.wind_model() is not None:
+        raise ValueError("--wind/--gust with --pose-from: a real vehicle's pose has no "
+                         "simulated physics to blow on; leave them out")
     scene = Scene(tunnels.load(opt.tunnel), opt.camera, airframe=opt.airframe)
     spawn_at = opt.spawn_at
     if spawn_at:

@@ -41,7 +41,8 @@ class Sim:
     def __init__(self, opt: SimConfig) -> None:
 
         self.opt = opt
-        self.scene = Scene(tunnels.load(opt.tunnel), opt.camera, airframe=opt.airframe)
+        self.scene = Scene(tunnels.load(opt.tunnel), opt.camera, airframe=opt.airframe,
+                           wind=opt.wind_model(), seed=opt.seed)
         self.world = self.scene.tunnel
         self.quad = self.scene.quad
         # a passphrase: the autopilot's link derives the key (vehicle.autopilot.link)

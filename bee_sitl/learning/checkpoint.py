@@ -16,7 +16,8 @@ from typing import Any
 from bee_sitl import __version__
 from bee_sitl.camera import MAX_SIDE
 
-SHIPPED = "agents"  # package folder of the shipped agents
+SHIPPED = "agents"  # package folder of the shipped agents: the paper recipe's, and
+AGENT_SETS = {"paper": SHIPPED, "robust": f"{SHIPPED}/robust"}  # the robust recipe's inside it
 
 
 def meta_path(ckpt: str | Path) -> Path:
@@ -87,9 +88,11 @@ def _check_env(env: dict[str, Any], where: Path) -> None:
         raise bad("airframe", "a parameter-set name")
 
 
-def shipped_agents() -> list[Path]:
-    """The pretrained agents inside the package, sorted."""
-    folder = resources.files("bee_sitl") / SHIPPED
+def shipped_agents(which: str = "paper") -> list[Path]:
+    """The pretrained agents of one set inside the package (``AGENT_SETS``), sorted."""
+    if which not in AGENT_SETS:
+        raise ValueError(f"agent set {which!r}: choose one of {', '.join(AGENT_SETS)}")
+    folder = resources.files("bee_sitl") / AGENT_SETS[which]
     return sorted(Path(str(p)) for p in folder.iterdir() if str(p).endswith(".zip")) \
         if folder.is_dir() else []
 
@@ -145,7 +148,8 @@ def save_for_shipping(model: Any, path: str | Path) -> Path:
     p = model.policy
     p.optimizer = p.optimizer_class(p.parameters(), lr=model.lr_schedule(1.0),
                                     **p.optimizer_kwargs)
-    model.save(str(path))
+    # nor the envs' last observations (eight frames with the robust recipe's eight envs)
+    model.save(str(path), exclude=["_last_obs", "_last_original_obs", "_last_episode_starts"])
     return Path(path)
 
 

@@ -1,5 +1,5 @@
-"""``bee-sitl plot``: success rate against epoch of a training run, from its eval.csv files
-(the paper's Fig. 4c/d)."""
+"""``bee-sitl plot``: validation success rate against epoch of a training run, from its
+eval.csv files (the paper's Fig. 4c/d)."""
 
 from __future__ import annotations
 
@@ -30,17 +30,18 @@ def read_curves(run: Path) -> tuple[list[str], dict[str, list[np.ndarray]], np.n
         raise ValueError(f"{run}: no agent*/eval.csv here; give the --out folder of a "
                          "`bee-sitl train` run")
     curves: dict[str, list[np.ndarray]] = {}
-    longest = 0
+    epochs = np.zeros(0)
     for a in agents:
         with (a / "eval.csv").open() as fh:
             rows = list(csv.DictReader(fh))
-        longest = max(longest, len(rows))
+        if len(rows) > len(epochs):  # validated epochs (every one, or every n-th)
+            epochs = np.array([int(r["epoch"]) for r in rows])
         for key in rows[0]:
             if key.startswith("success_") and key != "success_rate":
                 curves.setdefault(key[len("success_"):], []).append(
                     np.array([float(r[key]) for r in rows]))
         curves.setdefault("all", []).append(np.array([float(r["success_rate"]) for r in rows]))
-    return [a.name for a in agents], curves, np.arange(1, longest + 1)
+    return [a.name for a in agents], curves, epochs
 
 
 def plot_run(run: str, out: str, spec: str = "basic,three") -> list[Path]:

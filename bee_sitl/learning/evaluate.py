@@ -9,15 +9,16 @@ so per-epoch evaluations during training are comparable.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import tunnels
-from bee_sitl.config import option
+from bee_sitl.config import option, parse_wind
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.jsonfile import write_json
 from bee_sitl.learning.checkpoint import env_kwargs as checkpoint_env
@@ -25,6 +26,7 @@ from bee_sitl.learning.checkpoint import load_policy
 from bee_sitl.scene import min_clearance
 from bee_sitl.task import Outcome, deterministic_action
 from tunnels import Tunnel
+from vehicle import Wind
 
 CENTRING_MARGIN = 1.0  # m: an x is obstacle-free if no column or baffle lies within this
 
@@ -64,6 +66,71 @@ def centring(tunnel: Tunnel, traj: np.ndarray) -> float:
     return float(np.mean(np.abs(traj[mask, 1] - tunnel.centre_y(traj[mask, 0]))))
 
 
+class EpisodeRunner:
+    """Deterministic episodes on a batch of envs kept between calls (building an env costs
+    as much as stepping it a hundred times), stepped together with one batched policy call.
+
+    Library vector envs (Gymnasium's, SB3's) step every sub-env every step and reset it with
+    the same options, so a batch of fixed (tunnel, seed) episodes of unequal length would pay
+    for the longest one on every env; here a finished episode's env leaves the batch.
+    """
+
+    def __init__(self, env_kwargs: dict[str, Any] | None = None, batch: int = 16) -> None:
+        self.kwargs = dict(env_kwargs or {})
+        self.batch = batch
+        self.envs: list[BeeTunnelEnv] = []
+
+    def _envs(self, n: int, tunnel_names: Sequence[str]) -> list[BeeTunnelEnv]:
+        while len(self.envs) < n:
+            self.envs.append(BeeTunnelEnv(**{**self.kwargs, "tunnels": list(tunnel_names)}))
+        return self.envs[:n]
+
+    def run(
+        self,
+        act: Callable[[np.ndarray], np.ndarray],
+        tunnel_names: Sequence[str],
+        episodes: int,
+        seed: int = 0,
+        spawn: str = "test",
+        on_episode: Callable[[Episode], None] | None = None,
+        only: Sequence[int] | None = None,
+    ) -> list[Episode]:
+        """``episodes`` per tunnel; act maps (B, C, H, W) -> (B, 2). ``only``: run just these
+        indices of the (tunnel, episode) list, tunnel-major (a shard of a parallel run)."""
+        jobs = [(name, ti, k) for ti, name in enumerate(tunnel_names) for k in range(episodes)]
+        order = list(range(len(jobs))) if only is None else list(only)
+        done: list[tuple[int, Episode]] = []
+        for c in range(0, len(order), self.batch):  # batch by batch, so a batch's rows (and
+            chunk = order[c:c + self.batch]  # the policy's float rounding) never depend on
+            envs = self._envs(len(chunk), tunnel_names)  # how many processes share the work
+            running = []
+            for env, j in zip(envs, chunk, strict=False):
+                name, ti, k = jobs[j]
+                obs, info = env.reset(seed=episode_seed(seed, ti, k),
+                                      options={"tunnel": name, "spawn": spawn})
+                running.append((env, j, obs, float(info["position"][0])))
+            while running:
+                actions = act(np.stack([r[2] for r in running]))
+                nxt = []
+                for (env, j, _, x0), a in zip(running, actions, strict=True):
+                    o, _, term, trunc, info = env.step(a)
+                    if not (term or trunc):
+                        nxt.append((env, j, o, x0))
+                        continue
+                    name, ti, k = jobs[j]
+                    traj = np.array(env.trajectory)
+                    ep = Episode(
+                        tunnel=name, seed=episode_seed(seed, ti, k), outcome=info["outcome"],
+                        steps=env.steps, time=info["t"], progress=env.furthest - x0,
+                        min_clearance=min_clearance(env.tunnel, traj),
+                        centring=centring(env.tunnel, traj), trajectory=traj)
+                    done.append((j, ep))
+                    if on_episode:
+                        on_episode(ep)
+                running = nxt
+        return [ep for _, ep in sorted(done, key=lambda d: d[0])]
+
+
 def run_episodes(
     act: Callable[[np.ndarray], np.ndarray],
     tunnel_names: Sequence[str],
@@ -75,41 +142,46 @@ def run_episodes(
     on_episode: Callable[[Episode], None] | None = None,
 ) -> list[Episode]:
     """Run `episodes` deterministic episodes on each tunnel; act maps (B, C, H, W) -> (B, 2)."""
-    jobs = [(name, ti, k) for ti, name in enumerate(tunnel_names) for k in range(episodes)]
-    kwargs = {**(env_kwargs or {}), "tunnels": list(tunnel_names), "spawn": spawn}
-    envs = [BeeTunnelEnv(**kwargs) for _ in range(min(batch, len(jobs)))]
-    done: list[tuple[int, Episode]] = []
-    pending = iter(range(len(jobs)))
+    return EpisodeRunner(env_kwargs, batch).run(act, tunnel_names, episodes, seed, spawn,
+                                                on_episode)
 
-    def start(env: BeeTunnelEnv, j: int) -> tuple[BeeTunnelEnv, int, np.ndarray, float]:
-        name, ti, k = jobs[j]
-        obs, info = env.reset(seed=episode_seed(seed, ti, k), options={"tunnel": name})
-        return env, j, obs, float(info["position"][0])
 
-    running = [start(env, j) for env, j in zip(envs, pending, strict=False)]
-    while running:
-        actions = act(np.stack([r[2] for r in running]))
-        nxt = []
-        for (env, j, _, x0), a in zip(running, actions, strict=True):
-            o, _, term, trunc, info = env.step(a)
-            if not (term or trunc):
-                nxt.append((env, j, o, x0))
-                continue
-            name, ti, k = jobs[j]
-            traj = np.array(env.trajectory)
-            ep = Episode(
-                tunnel=name, seed=episode_seed(seed, ti, k), outcome=info["outcome"],
-                steps=env.steps, time=info["t"], progress=env.furthest - x0,
-                min_clearance=min_clearance(env.tunnel, traj),
-                centring=centring(env.tunnel, traj), trajectory=traj)
-            done.append((j, ep))
-            if on_episode:
-                on_episode(ep)
-            j_next = next(pending, None)
-            if j_next is not None:
-                nxt.append(start(env, j_next))
-        running = nxt
-    return [ep for _, ep in sorted(done, key=lambda d: d[0])]
+_WORKER: dict[Any, tuple[Callable[[np.ndarray], np.ndarray], EpisodeRunner]] = {}
+
+
+def _shard(policy: str, kwargs: dict[str, Any], names: Sequence[str], episodes: int, seed: int,
+           spawn: str, only: Sequence[int]) -> list[tuple[int, Episode]]:
+    """One shard in a worker process; the policy and envs stay for the worker's next shard."""
+    key = (policy, repr(kwargs), len(only))
+    if key not in _WORKER:
+        _WORKER[key] = (policy_actor(load_policy(policy)[0]), EpisodeRunner(kwargs, len(only)))
+    act, runner = _WORKER[key]
+    return list(zip(only, runner.run(act, names, episodes, seed, spawn, only=only),
+                    strict=True))
+
+
+def run_parallel(policy: str, tunnel_names: Sequence[str], episodes: int, seed: int = 0,
+                 env_kwargs: dict[str, Any] | None = None, spawn: str = "test", jobs: int = 2,
+                 on_shard: Callable[[int], None] | None = None,
+                 shard: int = 16) -> list[Episode]:
+    """``run_episodes`` of a checkpoint on ``jobs`` processes (concurrent.futures' pool), in
+    shards of ``shard`` episodes: bit for bit the episodes ``run_episodes(..., batch=shard)``
+    runs on one core."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    total = len(tunnel_names) * episodes
+    shards = [list(range(i, min(i + shard, total))) for i in range(0, total, shard)]
+    out: list[tuple[int, Episode]] = []
+    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(_shard, policy, dict(env_kwargs or {}), list(tunnel_names),
+                               episodes, seed, spawn, s) for s in shards]
+        for f in as_completed(futures):
+            part = f.result()
+            out += part
+            if on_shard:
+                on_shard(len(part))
+    return [ep for _, ep in sorted(out, key=lambda d: d[0])]
 
 
 def summarise(episodes: Sequence[Episode]) -> dict[str, dict[str, float]]:
@@ -172,29 +244,58 @@ class EvalConfig:
                                                     required=True))
     tunnel: str | None = field(default=None, metadata=option(
         "NAME, 1-6, all (default: the tunnels it trained on)"))
-    episodes: int = field(default=32, metadata=option("episodes per tunnel", minimum=1))
+    generated: int | None = field(default=None, metadata=option(
+        "instead, the first N tunnels of the generated benchmark set (tunnels/benchmark/, "
+        "never trained or validated on)", parse=int, minimum=1))
+    episodes: int | None = field(default=None, metadata=option(
+        "episodes per tunnel (default: 32, or 2 per generated tunnel)", parse=int, minimum=1))
+    wind: tuple[float, float] = field(default=(0.0, 0.0), metadata=option(
+        "steady wind NORTH,EAST (m/s; EAST is the crosswind), JSBSim's", parse=parse_wind,
+        metavar="N,E"))
+    gust: float = field(default=0.0, metadata=option(
+        "peak of JSBSim cosine gusts, m/s (0: none)", minimum=0.0))
     spawn: str = field(default="test", metadata=option("spawn regions",
                                                        choices=("test", "train")))
     seed: int = field(default=0, metadata=option("seeds the episodes"))
     out: str | None = field(default=None, metadata=option(
         "folder for eval.json, trajectories.npz and figures"))
+    jobs: int | None = field(default=None, metadata=option(
+        "processes stepping episodes (default: one per core; 1: in this process)", parse=int,
+        minimum=1))
 
 
 def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]:
     """Run cfg.episodes per tunnel with a progress bar; write the results if cfg.out."""
     from bee_sitl.progress import bar
 
-    policy, episodes, spawn, seed = cfg.policy, cfg.episodes, cfg.spawn, cfg.seed
+    policy, spawn, seed = cfg.policy, cfg.spawn, cfg.seed
+    if cfg.generated and cfg.tunnel:
+        raise ValueError("--generated and --tunnel: give one of them")
     model, meta = load_policy(policy)
     env_opts = meta["env"]
-    names = tunnels.parse_spec(cfg.tunnel) if cfg.tunnel else tuple(env_opts["tunnels"])
-    kwargs = checkpoint_env(meta)
+    if cfg.generated:
+        names = tuple(str(p) for p in tunnels.benchmark(cfg.generated))
+    else:
+        names = tunnels.parse_spec(cfg.tunnel) if cfg.tunnel else tuple(env_opts["tunnels"])
+    episodes = cfg.episodes or (2 if cfg.generated else 32)
+    wind = Wind(north=cfg.wind[0], east=cfg.wind[1], gust=cfg.gust)
+    kwargs = {**checkpoint_env(meta), "wind": None if wind.calm else wind}
+    jobs = cfg.jobs or min(os.cpu_count() or 1, math.ceil(episodes * len(names) / 16))
     with bar(episodes * len(names), "eval", "ep", leave=False) as b:
-        eps = run_episodes(policy_actor(model), names, episodes, seed=seed,
-                           env_kwargs=kwargs, spawn=spawn, on_episode=lambda e: b.update())
-    summary = summarise(eps)
+        if jobs > 1:
+            eps = run_parallel(str(policy), names, episodes, seed, kwargs, spawn, jobs,
+                               on_shard=b.update)
+        else:
+            eps = run_episodes(policy_actor(model), names, episodes, seed=seed,
+                               env_kwargs=kwargs, spawn=spawn, on_episode=lambda e: b.update())
+    if cfg.generated:  # one row for the set; each tunnel's success rate beside it
+        per = summarise(eps)
+        summary = summarise([replace(e, tunnel="generated") for e in eps])
+        extra = {"generated_tunnels": {Path(n).stem: per[n]["success_rate"] for n in names}}
+    else:
+        summary, extra = summarise(eps), {}
     result = {"policy": str(policy), "spawn": spawn, "seed": seed, "episodes_per_tunnel": episodes,
-              "summary": summary}
+              "wind": wind.to_dict(), "summary": summary, **extra}
     if cfg.out:
         write_eval(Path(cfg.out), result, eps)
     return result, eps
@@ -208,12 +309,14 @@ def write_eval(out: Path, result: dict[str, Any], eps: list[Episode]) -> None:
     write_json(out / "eval.json", result)
     np.savez_compressed(
         out / "trajectories.npz",
-        **{f"{e.tunnel}_{i:03d}": e.trajectory for i, e in enumerate(eps)},
-        outcomes=np.array([e.outcome for e in eps]), tunnels=np.array([e.tunnel for e in eps]))
-    for name in dict.fromkeys(e.tunnel for e in eps):
+        **{f"{Path(e.tunnel).stem}_{i:03d}": e.trajectory for i, e in enumerate(eps)},
+        outcomes=np.array([e.outcome for e in eps]),
+        tunnels=np.array([Path(e.tunnel).stem for e in eps]))
+    for name in dict.fromkeys(e.tunnel for e in eps):  # a name, or a generated tunnel's path
         mine = [e for e in eps if e.tunnel == name]
-        s = result["summary"][name]
+        s = summarise(mine)[name]
+        tunnel = tunnels.load(name)
         fig = plots.trajectories_figure(
-            tunnels.load(name), [(e.trajectory, e.outcome) for e in mine],
-            f"{name}: {len(mine)} test episodes, {100 * s['success_rate']:.0f}% success")
-        plots.save(fig, out / f"trajectories_{name}.png")
+            tunnel, [(e.trajectory, e.outcome) for e in mine],
+            f"{tunnel.name}: {len(mine)} test episodes, {100 * s['success_rate']:.0f}% success")
+        plots.save(fig, out / f"trajectories_{tunnel.name}.png")

@@ -1,9 +1,16 @@
-"""`bee-sitl train`: the paper's four independently seeded PPO agents, in parallel processes.
+"""`bee-sitl train`: four independently seeded PPO agents, in parallel processes.
 
-Read top to bottom like CleanRL: the hyper-parameters are in PAPER_PPO, one epoch is one
-PPO rollout of ``steps_per_epoch`` steps and its update, then a deterministic evaluation on the
-test spawns of every training tunnel, a CSV row, TensorBoard scalars and a checkpoint. A run
-interrupted at any point resumes from the last completed epoch of each agent.
+Read top to bottom like CleanRL: the recipe (``bee_sitl.learning.recipes``: ``paper`` or
+``robust``) fixes the PPO settings, the number of envs stepped together and what the episodes
+fly; one epoch is one PPO rollout of ``steps_per_epoch`` steps and its update. Every
+``validate_every`` epochs the deterministic policy is validated on episodes the test never
+uses (the *training* spawn regions with their own seeds, and with ``robust`` generated
+validation tunnels); the best validation so far (its worst training tunnel's success, then the
+success over all its episodes, then mean progress) is kept as ``best.zip`` beside
+``last.zip``.
+Each validation is a row of ``eval.csv`` (with the epoch's rollout, update and validation
+times) and TensorBoard scalars. A run interrupted at any point resumes from the last
+completed epoch of each agent.
 """
 
 from __future__ import annotations
@@ -13,9 +20,11 @@ import json
 import multiprocessing as mp
 import os
 import shlex
+import signal
 import sys
+import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from queue import Empty
 from typing import Any
@@ -23,125 +32,216 @@ from typing import Any
 import tunnels
 from bee_sitl.camera import CameraConfig
 from bee_sitl.config import option
+from bee_sitl.learning.recipes import PAPER_PPO, RECIPES, Recipe
 from bee_sitl.task import TRAINING_TUNNELS
+from tunnels import pools
 from vehicle import DEFAULT_AIRFRAME
 
-# The paper's PPO settings (PAPER.md); n_steps is the epoch length.
-PAPER_PPO: dict[str, Any] = {
-    "batch_size": 64, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99, "gae_lambda": 0.95,
-    "clip_range": 0.2, "ent_coef": 0.0, "vf_coef": 0.5, "max_grad_norm": 0.5,
-}
+__all__ = ["PAPER_PPO", "TrainConfig", "train", "train_agent"]
+
+VALIDATION_SEED = 10_000  # + agent: seeds no test evaluation uses (those start at 0)
 
 
 @dataclass
 class TrainConfig:
-    """``bee-sitl train``: the paper's recipe; every default here is the command's default."""
+    """``bee-sitl train``; every default here is the command's default (None: the recipe's)."""
 
-    out: str = field(default="runs/paper", metadata=option("run folder (resumed if it exists)"))
+    recipe: str = field(default="paper", metadata=option(
+        "paper: the paper's setting exactly; robust: generated tunnels, wind, 8 envs, annealed "
+        "learning rate (bee_sitl/learning/recipes.py)", choices=tuple(RECIPES)))
+    out: str | None = field(default=None, metadata=option(
+        "run folder, resumed if it exists (default: runs/<recipe>)"))
     agents: int = field(default=4, metadata=option("independently seeded agents", minimum=1))
-    epochs: int = field(default=100, metadata=option("epochs per agent", minimum=1))
-    steps_per_epoch: int = field(default=1024, metadata=option("PPO n_steps: one epoch",
-                                                               minimum=1))
+    epochs: int | None = field(default=None, metadata=option(
+        "epochs per agent (default: the recipe's, 100 or 120)", parse=int, minimum=1))
+    steps_per_epoch: int | None = field(default=None, metadata=option(
+        "env steps per PPO rollout, all envs together (default: the recipe's)", parse=int,
+        minimum=1))
     seed: int = field(default=0, metadata=option("base seed; agent i gets 1000*seed + i"))
     tunnels: str = field(default=TRAINING_TUNNELS,
                          metadata=option("training tunnels: 1-6, basic,three, ..."))
     jobs: int | None = field(default=None, metadata=option(
         "agents trained at once (default: one per core)", parse=int, minimum=1))
-    eval_episodes: int = field(default=4, metadata=option(
-        "test episodes per tunnel after each epoch", minimum=1))
-    save_every_epoch: bool = field(default=False, metadata=option("keep epochNNN.zip too"))
+    eval_episodes: int | None = field(default=None, metadata=option(
+        "validation episodes per training tunnel at each validation (default: the recipe's, "
+        "4 or 2)", parse=int, minimum=1))
+    save_every_epoch: bool = field(default=False, metadata=option(
+        "keep epochNNN.zip of every validated epoch too"))
     camera: CameraConfig = field(default_factory=CameraConfig)  # CLI: --size, --log-magnitude
-    frame_stack: int = field(default=1, metadata=option("frames stacked", minimum=1))
+    frame_stack: int | None = field(default=None, metadata=option(
+        "camera frames stacked in the observation (default: the recipe's)", parse=int,
+        minimum=1))
     airframe: str = field(default=DEFAULT_AIRFRAME, metadata=option(
         "the airframe's parameter set: a name (quad450, quad450-unshaped) or a .parm path"))
-    ppo: dict[str, Any] = field(default_factory=lambda: dict(PAPER_PPO))
+    ppo: dict[str, Any] | None = None  # the recipe's PPO settings, overridden (Python only)
+
+    def plan(self) -> Recipe:
+        """The recipe with this config's overrides applied."""
+        r = RECIPES[self.recipe]
+        r = replace(r, epochs=self.epochs or r.epochs,
+                    steps_per_epoch=self.steps_per_epoch or r.steps_per_epoch,
+                    validation_episodes=self.eval_episodes or r.validation_episodes,
+                    frame_stack=self.frame_stack or r.frame_stack,
+                    ppo={**r.ppo, **(self.ppo or {})})
+        if r.steps_per_epoch % r.n_envs:
+            raise ValueError(f"--steps-per-epoch {r.steps_per_epoch}: must be a multiple of the "
+                             f"{r.name} recipe's {r.n_envs} envs")
+        return r
+
+    @property
+    def folder(self) -> Path:
+        return Path(self.out or f"runs/{self.recipe}")
 
     def agent_seed(self, agent: int) -> int:
         return self.seed * 1000 + agent
 
     def env_kwargs(self) -> dict[str, Any]:
         """BeeTunnelEnv options beyond the tunnels and spawn: what fixes the observation."""
-        return {"camera": asdict(self.camera), "frame_stack": self.frame_stack,
+        return {"camera": asdict(self.camera), "frame_stack": self.plan().frame_stack,
                 "airframe": self.airframe}
+
+    def pools(self, jobs: int = 1) -> tuple[list[Path], list[Path]]:
+        """The run's generated training and validation tunnels (drawn once, in the folder)."""
+        r = self.plan()
+        out = self.folder / "tunnels"
+        train = pools.write_set(out / "train", pools.TRAINING_SEED, r.pool, "train", jobs,
+                                **r.pool_options) if r.pool else []
+        val = pools.write_set(out / "validation", pools.VALIDATION_SEED, r.validation_pool,
+                              "val", jobs, **r.validation_options) if r.validation_pool else []
+        return train, val
 
     def identity(self) -> dict[str, Any]:
         """What must match for a run folder to be resumed rather than refused."""
         d = asdict(self)
         for k in ("agents", "epochs", "jobs", "save_every_epoch", "out"):
             d.pop(k)
+        r = asdict(self.plan())
+        r.pop("epochs")
+        d["plan"] = json.loads(json.dumps(r))  # the recipe as resolved, as it reads back
+        for k in ("ppo", "steps_per_epoch", "eval_episodes", "frame_stack"):
+            d.pop(k)
         return d
 
 
-EVAL_FIELDS = ["epoch", "timesteps", "wall_s", "success_rate", "crash_rate", "out_of_bounds_rate",
-               "timeout_rate", "mean_progress"]
+EVAL_FIELDS = ["epoch", "timesteps", "wall_s", "rollout_s", "update_s", "validate_s",
+               "success_rate", "crash_rate", "out_of_bounds_rate", "timeout_rate",
+               "mean_progress"]
+
+
+def _timer_callback() -> Any:
+    """An SB3 callback noting when the rollout ends, so an epoch's time splits in two."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class RolloutEnd(BaseCallback):
+        rollout_end = 0.0
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            self.rollout_end = time.perf_counter()
+
+    return RolloutEnd()
 
 
 def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
-    """Train one agent to cfg.epochs, resuming from its folder; returns the final checkpoint."""
+    """Train one agent to its recipe's epochs, resuming from its folder; returns best.zip."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.utils import ConstantSchedule
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     from bee_sitl.env import BeeTunnelEnv
     from bee_sitl.learning.checkpoint import load_model, read_meta, write_meta
-    from bee_sitl.learning.evaluate import policy_actor, run_episodes, summarise
+    from bee_sitl.learning.evaluate import EpisodeRunner, policy_actor, summarise
     from bee_sitl.learning.policy import policy_kwargs
 
     torch.set_num_threads(1)
-    folder = Path(cfg.out) / f"agent{agent}"
+    r = cfg.plan()
+    folder = cfg.folder / f"agent{agent}"
     folder.mkdir(parents=True, exist_ok=True)
     names = tunnels.parse_spec(cfg.tunnels)
-    env = Monitor(BeeTunnelEnv(tunnels=names, spawn="train", **cfg.env_kwargs()))
-    env.reset(seed=cfg.agent_seed(agent))
-    last = folder / "last.zip"
-    epoch, spent = 0, 0.0  # epochs done and wall seconds spent on them, across resumes
+    train_pool, val_pool = cfg.pools()
+    kw = {**cfg.env_kwargs(), "tunnels": names, "spawn": "train",
+          "pool": [str(p) for p in train_pool], "pool_share": r.pool_share,
+          "pool_replay": r.pool_replay, "wind": r.wind}
+    env = DummyVecEnv([lambda: Monitor(BeeTunnelEnv(**kw)) for _ in range(r.n_envs)])
+    last, best = folder / "last.zip", folder / "best.zip"
+    epoch, spent, best_score = 0, 0.0, None  # across resumes
     if last.is_file():
         done = read_meta(last)
         epoch, spent = int(done["epoch"]), float(done.get("wall_s", 0.0))
+        best_score = read_meta(best)["validation"]["score"] if best.is_file() else None
         model = load_model(last, env=env)
     else:
-        model = PPO("MlpPolicy", env, n_steps=cfg.steps_per_epoch, policy_kwargs=policy_kwargs(),
-                    seed=cfg.agent_seed(agent), device="cpu", verbose=0, **cfg.ppo)
+        model = PPO("MlpPolicy", env, n_steps=r.steps_per_epoch // r.n_envs,
+                    policy_kwargs=policy_kwargs(), seed=cfg.agent_seed(agent), device="cpu",
+                    verbose=0, **r.ppo)
     model.set_logger(configure(str(folder / "tb"), ["tensorboard"]))
-    env_options = env.unwrapped.options()
+    env_options = env.envs[0].unwrapped.options()
+    runner = EpisodeRunner(cfg.env_kwargs())  # still air: the condition the test reports
     csv_path = folder / "eval.csv"
-    per_tunnel = [f"success_{n}" for n in names]
+    per_tunnel = [f"success_{n}" for n in names] + (["success_generated"] if val_pool else [])
     if not csv_path.is_file():
         with csv_path.open("w", newline="") as fh:
             csv.writer(fh).writerow(EVAL_FIELDS + per_tunnel)
     start = time.perf_counter()
-    while epoch < cfg.epochs:
-        model.learn(total_timesteps=cfg.steps_per_epoch, reset_num_timesteps=False)
+    timer = _timer_callback()
+    while epoch < r.epochs:
+        if r.anneal_lr:
+            model.learning_rate = r.ppo["learning_rate"] * (1.0 - epoch / r.epochs)
+            model.lr_schedule = ConstantSchedule(model.learning_rate)
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=r.steps_per_epoch, reset_num_timesteps=False,
+                    callback=timer)
+        t1 = time.perf_counter()
         epoch += 1
-        summary = summarise(run_episodes(policy_actor(model), names, cfg.eval_episodes,
-                                         seed=cfg.agent_seed(agent), env_kwargs=cfg.env_kwargs()))
-        a = summary["all"]
-        for key in ("success_rate", "crash_rate", "mean_progress"):
-            model.logger.record(f"eval/{key}", a[key])
-        for n in names:
-            model.logger.record(f"eval/success_{n}", summary[n]["success_rate"])
-        model.logger.dump(step=model.num_timesteps)
-        with csv_path.open("a", newline="") as fh:
-            csv.writer(fh).writerow(
-                [epoch, model.num_timesteps, round(spent + time.perf_counter() - start, 2)]
-                + [round(a[k], 4) for k in EVAL_FIELDS[3:]]
-                + [round(summary[n]["success_rate"], 4) for n in names])
         meta = {"epoch": epoch, "agent": agent, "seed": cfg.agent_seed(agent), "env": env_options,
-                "train": cfg.identity(), "timesteps": model.num_timesteps,
-                "eval": summary["all"], "command": _command(),
-                "wall_s": round(spent + time.perf_counter() - start, 2)}
+                "train": cfg.identity(), "recipe": r.name, "timesteps": model.num_timesteps,
+                "command": _command(), "wall_s": round(spent + t1 - start, 2)}
+        if epoch % r.validate_every == 0 or epoch == r.epochs:
+            act = policy_actor(model)
+            seed = VALIDATION_SEED + agent
+            eps = runner.run(act, names, r.validation_episodes, seed=seed, spawn="train")
+            gen = runner.run(act, [str(p) for p in val_pool], 1, seed=seed, spawn="train")
+            summary = summarise(eps + gen)
+            a = summary["all"]
+            # the worst training tunnel first: an epoch that fails one tunnel is not the best
+            score = [min(summary[n]["success_rate"] for n in names), a["success_rate"],
+                     a["mean_progress"]]
+            validate_s = time.perf_counter() - t1
+            for key in ("success_rate", "crash_rate", "mean_progress"):
+                model.logger.record(f"validation/{key}", a[key])
+            cells = [summary[n]["success_rate"] for n in names]
+            if gen:
+                cells.append(sum(e.outcome == "success" for e in gen) / len(gen))
+            for name, v in zip(per_tunnel, cells, strict=True):
+                model.logger.record(f"validation/{name}", v)
+            model.logger.dump(step=model.num_timesteps)
+            with csv_path.open("a", newline="") as fh:
+                csv.writer(fh).writerow(
+                    [epoch, model.num_timesteps, round(spent + time.perf_counter() - start, 2),
+                     round(timer.rollout_end - t0, 3), round(t1 - timer.rollout_end, 3),
+                     round(validate_s, 3)]
+                    + [round(a[k], 4) for k in EVAL_FIELDS[6:]] + [round(v, 4) for v in cells])
+            meta["validation"] = {"score": score, "summary": a, "seed": seed,
+                                  "episodes": len(eps) + len(gen)}
+            if best_score is None or score >= best_score:
+                best_score = score
+                model.save(str(best))
+                write_meta(best, **meta)
+            if cfg.save_every_epoch:
+                model.save(str(folder / f"epoch{epoch:03d}.zip"))
+                write_meta(folder / f"epoch{epoch:03d}.zip", **meta)
+            if queue is not None:
+                queue.put((agent, epoch, a["success_rate"]))
+        elif queue is not None:
+            queue.put((agent, epoch, None))
         model.save(str(last))
         write_meta(last, **meta)
-        if cfg.save_every_epoch:
-            model.save(str(folder / f"epoch{epoch:03d}.zip"))
-            write_meta(folder / f"epoch{epoch:03d}.zip", **meta)
-        if queue is not None:
-            queue.put((agent, epoch, a["success_rate"]))
-    final = folder / "final.zip"
-    model.save(str(final))
-    write_meta(final, **read_meta(last))
-    return final
+    return best
 
 
 def _command() -> str:
@@ -163,11 +263,15 @@ def _worker(cfg: TrainConfig, agent: int, queue: Any) -> None:
         queue.put((agent, "error", f"{type(exc).__name__}: {exc}"))
 
 
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def train(cfg: TrainConfig) -> list[Path]:
     """Train cfg.agents agents, cfg.jobs at a time, with one progress bar per agent."""
     from bee_sitl.progress import bar
 
-    out = Path(cfg.out)
+    out = cfg.folder
     out.mkdir(parents=True, exist_ok=True)
     cfg_file = out / "config.json"
     if cfg_file.is_file():
@@ -177,14 +281,19 @@ def train(cfg: TrainConfig) -> list[Path]:
                              "use another --out, or the same options to resume it")
     cfg_file.write_text(json.dumps(cfg.identity(), indent=2, sort_keys=True))
     jobs = cfg.jobs or min(cfg.agents, os.cpu_count() or 1)
+    cfg.pools(jobs)  # drawn once here, not by every worker at once
+    epochs = cfg.plan().epochs
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    bars = {a: bar(cfg.epochs, f"agent {a}", "epoch", position=a) for a in range(cfg.agents)}
+    bars = {a: bar(epochs, f"agent {a}", "epoch", position=a) for a in range(cfg.agents)}
     for a, b in bars.items():
         last = out / f"agent{a}" / "last.json"
         if last.is_file():
-            b.update(min(json.loads(last.read_text())["epoch"], cfg.epochs))
+            b.update(min(json.loads(last.read_text())["epoch"], epochs))
     todo = list(range(cfg.agents))
+    stop_on_term = threading.current_thread() is threading.main_thread()
+    if stop_on_term:  # SIGTERM as Ctrl-C: the workers are stopped below, not orphaned
+        old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
     started: set[int] = set()
     procs: dict[int, Any] = {}
     errors: list[str] = []
@@ -211,9 +320,10 @@ def train(cfg: TrainConfig) -> list[Path]:
                 b = bars[agent]
                 if agent not in started:  # time the bar from the agent's own start
                     started.add(agent)
-                    b.reset(total=cfg.epochs)
+                    b.reset(total=epochs)
                     b.initial = b.n = what - 1  # resumed epochs do not count in the rate
-                b.set_postfix(success=f"{value:.0%}", refresh=False)
+                if value is not None:
+                    b.set_postfix(validation=f"{value:.0%}", refresh=False)
                 b.update(1)
     finally:
         for p in procs.values():
@@ -221,6 +331,8 @@ def train(cfg: TrainConfig) -> list[Path]:
             p.join()
         for b in bars.values():
             b.close()
+        if stop_on_term:
+            signal.signal(signal.SIGTERM, old_term)
     if errors:
         raise RuntimeError("; ".join(errors))
-    return [out / f"agent{a}" / "final.zip" for a in range(cfg.agents)]
+    return [out / f"agent{a}" / "best.zip" for a in range(cfg.agents)]

@@ -134,9 +134,24 @@ def success_curves_figure(curves: dict[str, list[np.ndarray]], epochs: np.ndarra
         mean = np.mean([y[:n] for y in per_agent], axis=0)
         ax.plot(epochs[:n], mean, color="k", lw=2, label="mean")
         ax.set_ylim(-0.03, 1.03)
-        ax.set_xlabel("epoch (1024 steps)")
-        ax.set_ylabel("success rate")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("validation success rate")
         ax.set_title("all training tunnels" if name == "all" else f"tunnel {name}")
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
+    return fig
+
+
+def wind_figure(speeds: Sequence[float], rates: dict[str, Sequence[float]],
+                title: str) -> plt.Figure:
+    """Success rate against steady crosswind speed, one line per agent (set)."""
+    fig, ax = plt.subplots(figsize=(6.0, 3.8))
+    for label, y in rates.items():
+        ax.plot(speeds, y, marker="o", lw=1.2, label=label)
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_xlabel("steady crosswind, m/s (JSBSim atmosphere)")
+    ax.set_ylabel("success rate, tunnels 1-6")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     return fig

@@ -11,6 +11,7 @@ from vehicle.airframe.controller import FlightController, Phase
 from vehicle.airframe.fdm import FDM, MODEL, ROOT_DIR
 from vehicle.airframe.params import DEFAULT_AIRFRAME, DEFAULT_PARAM_FILE, load_params, to_si
 from vehicle.airframe.quadrotor import Quadrotor, State
+from vehicle.airframe.wind import Wind
 
 __all__ = [
     "DEFAULT_AIRFRAME",
@@ -22,6 +23,7 @@ __all__ = [
     "Phase",
     "Quadrotor",
     "State",
+    "Wind",
     "load_params",
     "to_si",
 ]

@@ -218,10 +218,14 @@ class FDM:
         vn, ve, vd = (float(v) for v in velocity)
         f = self._fdm
         lat = x / self.radius
-        f["ic/terrain-elevation-ft"] = 0.0
-        f["ic/lat-gc-rad"] = lat
-        f["ic/long-gc-rad"] = y / (self.radius * math.cos(lat))
-        f["ic/h-agl-ft"] = -z / FT
+        # JSBSim converts each IC position setter through the IC location left by the last
+        # one (and the last episode), so one pass lands within an ulp of the target but not
+        # on the same bits each time; a second pass starts from there and does.
+        for _ in range(2):
+            f["ic/terrain-elevation-ft"] = 0.0
+            f["ic/lat-gc-rad"] = lat
+            f["ic/long-gc-rad"] = y / (self.radius * math.cos(lat))
+            f["ic/h-agl-ft"] = -z / FT
         f["ic/psi-true-rad"] = float(yaw)
         f["ic/phi-rad"] = 0.0
         f["ic/theta-rad"] = 0.0

@@ -19,6 +19,7 @@ import numpy as np
 from vehicle.airframe.controller import FlightController, Phase
 from vehicle.airframe.fdm import FDM, MODEL, ROOT_DIR
 from vehicle.airframe.params import load_params
+from vehicle.airframe.wind import Wind, WindModel
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +78,7 @@ class Quadrotor:
         self._rotor_readers = tuple(
             [n(f"rotor/m{i}/cmd").get_double_value for i in range(1, 5)]
             + [n(f"rotor/m{i}/omega-rad_sec").get_double_value for i in range(1, 5)])
+        self._wind = WindModel(self._fdm)
         self._step = 0
         self._state: State | None = None
         self.reset(on_ground=True)
@@ -127,10 +129,28 @@ class Quadrotor:
         elif -pos[2] < self._fdm.ground_height():
             raise ValueError(f"z={pos[2]} m is below the floor; use on_ground=True to land it")
         self._ctl.prepare_reset(on_ground, vel, -pos[2], yaw)
-        self._fdm.reset(pos, vel, yaw, restore=self._ctl.restore)
+        self._fdm.reset(pos, vel, yaw, restore=self._restore)
         self._step = 0
         self._state = None
         return self.state
+
+    def _restore(self) -> None:
+        self._ctl.restore()
+        self._wind.reset()
+
+    def set_wind(self, wind: Wind | None, rng: np.random.Generator | None = None) -> None:
+        """Steady wind and gusts (``vehicle.airframe.wind``) from the next :meth:`reset` on;
+        ``rng`` draws the gusts' times and directions. None or a calm Wind: still air."""
+        self._wind.set(wind, rng)
+
+    @property
+    def wind(self) -> Wind | None:
+        """The wind set for this episode, or None in still air."""
+        return self._wind.wind
+
+    def air_velocity(self) -> np.ndarray:
+        """The air's velocity at the vehicle now (steady wind + gust), NED m/s."""
+        return self._wind.air_velocity()
 
     def advance(self, duration: float) -> None:
         """Integrate ``duration`` s (a multiple of the physics step), controller running."""
@@ -150,6 +170,7 @@ class Quadrotor:
                 self._step = k
                 self._ctl.tick()
                 self._fdm.update_contact_model()
+                self._wind.tick(k * self.dt)
         self._step = k
         self._state = None
 

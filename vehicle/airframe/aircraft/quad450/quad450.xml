@@ -223,8 +223,8 @@
   <aerodynamics>
     <!-- Body-axis drag: a linear rotor ("H-force") term on the horizontal axes plus
          quadratic body/frame drag, F = -(k u + 0.5 rho CdA |u| u). The body velocity is
-         taken relative to the ground (bee-sitl flies in still air). Units are converted
-         ft/s -> m/s and N -> lbf inside the functions. -->
+         the air-relative one, so JSBSim's wind and gusts (FGWinds) push the vehicle; still
+         air by default. Units are converted ft/s -> m/s and N -> lbf inside the functions. -->
     <!-- linear rotor drag, N per m/s of body-horizontal speed -->
     <property value="0.30"> aero/param/k-lin-xy-N_per_mps </property>
     <!-- 0.5 * 1.225 kg/m^3 * CdA: CdA = 0.015 m^2 sideways/forwards, 0.05 m^2 vertically -->
@@ -239,13 +239,13 @@
           <sum>
             <product>
               <property>aero/param/k-lin-xy-N_per_mps</property>
-              <property>velocities/u-fps</property>
+              <property>velocities/u-aero-fps</property>
               <value> 0.3048 </value>
             </product>
             <product>
               <property>aero/param/half-rho-cda-x-kg_per_m</property>
-              <abs><property>velocities/u-fps</property></abs>
-              <property>velocities/u-fps</property>
+              <abs><property>velocities/u-aero-fps</property></abs>
+              <property>velocities/u-aero-fps</property>
               <value> 0.09290304 </value>
             </product>
           </sum>
@@ -260,13 +260,13 @@
           <sum>
             <product>
               <property>aero/param/k-lin-xy-N_per_mps</property>
-              <property>velocities/v-fps</property>
+              <property>velocities/v-aero-fps</property>
               <value> 0.3048 </value>
             </product>
             <product>
               <property>aero/param/half-rho-cda-y-kg_per_m</property>
-              <abs><property>velocities/v-fps</property></abs>
-              <property>velocities/v-fps</property>
+              <abs><property>velocities/v-aero-fps</property></abs>
+              <property>velocities/v-aero-fps</property>
               <value> 0.09290304 </value>
             </product>
           </sum>
@@ -279,8 +279,8 @@
         <product>
           <value> -0.22480894387 </value>
           <property>aero/param/half-rho-cda-z-kg_per_m</property>
-          <abs><property>velocities/w-fps</property></abs>
-          <property>velocities/w-fps</property>
+          <abs><property>velocities/w-aero-fps</property></abs>
+          <property>velocities/w-aero-fps</property>
           <value> 0.09290304 </value>
         </product>
       </function>
