@@ -94,13 +94,16 @@ def main() -> None:
     from bee_sitl.learning.recipes import RECIPES
 
     for name, r in RECIPES.items():
-        b = epoch_breakdown(name, max(args.epochs, r.validate_every))
+        n = max(args.epochs, r.validate_every)
+        b = epoch_breakdown(name, n)
         per_val = b["validation"] * b["validations_per_epoch"]
+        per = b["rollout"] + b["update"] + per_val
         print(f"recipe {name}: one epoch ({r.steps_per_epoch} steps, {r.n_envs} env(s)) "
-              f"{b['wall_per_epoch']:.2f} s on one core = rollout {b['rollout']:.2f} + update "
+              f"{per:.2f} s on one core = rollout {b['rollout']:.2f} + update "
               f"{b['update']:.2f} + validation {per_val:.2f} ({b['validation']:.2f} s every "
-              f"{r.validate_every}) -> 4 agents x {r.epochs} epochs on 2 cores ~ "
-              f"{2 * r.epochs * b['wall_per_epoch'] / 60:.1f} min")
+              f"{r.validate_every}); start-up {n * (b['wall_per_epoch'] - per):.1f} s -> "
+              f"4 agents x {r.epochs} epochs on 2 cores ~ {2 * r.epochs * per / 60:.1f} min "
+              "(the first epochs' episodes are short: --full measures it)")
 
 
 if __name__ == "__main__":
