@@ -53,7 +53,7 @@ class TrainConfig:
         "run folder, resumed if it exists (default: runs/<recipe>)"))
     agents: int = field(default=4, metadata=option("independently seeded agents", minimum=1))
     epochs: int | None = field(default=None, metadata=option(
-        "epochs per agent (default: the recipe's, 100 or 120)", parse=int, minimum=1))
+        "epochs per agent (default: the recipe's, 100)", parse=int, minimum=1))
     steps_per_epoch: int | None = field(default=None, metadata=option(
         "env steps per PPO rollout, all envs together (default: the recipe's)", parse=int,
         minimum=1))
@@ -64,7 +64,7 @@ class TrainConfig:
         "agents trained at once (default: one per core)", parse=int, minimum=1))
     eval_episodes: int | None = field(default=None, metadata=option(
         "validation episodes per training tunnel at each validation (default: the recipe's, "
-        "4 or 2)", parse=int, minimum=1))
+        "4)", parse=int, minimum=1))
     save_every_epoch: bool = field(default=False, metadata=option(
         "keep epochNNN.zip of every validated epoch too"))
     camera: CameraConfig = field(default_factory=CameraConfig)  # CLI: --size, --log-magnitude
