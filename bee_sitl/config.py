@@ -139,3 +139,13 @@ def parse_wind(text: str) -> tuple[float, float]:
     """'0,1' -> (north, east) m/s, the velocity of the air (``--wind`` of sim and eval)."""
     return parse_numbers(text, 2, "--wind", "NORTH,EAST in m/s (a tunnel runs north: "
                          "EAST is the crosswind)")
+
+
+# The wind options of every job that flies in it (sim, sitl, eval): one default, one help.
+STILL_AIR = (0.0, 0.0)
+WIND_OPTION: dict[str, Any] = {
+    "help": "steady wind NORTH,EAST (m/s, where the air moves; EAST is the tunnel's "
+            "crosswind), through JSBSim's atmosphere", "parse": parse_wind, "metavar": "N,E"}
+GUST_OPTION: dict[str, Any] = {
+    "help": "peak of gusts in random horizontal directions, m/s (0: none), through JSBSim's "
+            "atmosphere", "minimum": 0.0}

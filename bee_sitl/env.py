@@ -60,14 +60,15 @@ class BeeTunnelEnv(gym.Env):
         generator_options: dict | None = None,
         airframe: str = DEFAULT_AIRFRAME,
         wind: Wind | dict | float | Sequence[float] | None = None,
-        pool: Sequence[str] = (),
+        pool: Sequence[str | Tunnel] = (),
         pool_share: float = 0.5,
         pool_replay: float = 0.0,
     ) -> None:
         """``wind``: JSBSim's wind (``vehicle.Wind``): a crosswind in m/s, (north, east), or a
         dict of Wind's fields where any value may be [lo, hi], drawn per episode. ``pool``:
         tunnel files (generated ones, ``tunnels.pools``) an episode flies instead of one of
-        ``tunnels`` with probability ``pool_share``; with ``pool_replay`` > 0 that share of the
+        ``tunnels`` with probability ``pool_share`` (loaded ``Tunnel``s too, so envs built
+        together share one load); with ``pool_replay`` > 0 that share of the
         draws favours the pool tunnels this env has failed on most (prioritised level replay:
         weights are each tunnel's smoothed failure rate, (failures + 1) / (episodes + 2)).
         """
@@ -79,9 +80,8 @@ class BeeTunnelEnv(gym.Env):
             raise ValueError(f"render_mode {render_mode!r}: only 'rgb_array' is supported")
         self.tunnel_names = tunnels_.parse_spec(tunnels)
         self._tunnels: dict[str, Tunnel] = {n: tunnels_.load(n) for n in self.tunnel_names}
-        self.pool = tuple(str(p) for p in pool)
         self.pool_share = float(pool_share)
-        self._pool = [tunnels_.load(p) for p in self.pool]
+        self._pool = [p if isinstance(p, Tunnel) else tunnels_.load(p) for p in pool]
         if not 0.0 <= pool_replay <= 1.0:
             raise ValueError(f"pool_replay {pool_replay}: a probability in [0, 1]")
         self.pool_replay = float(pool_replay)
@@ -144,7 +144,8 @@ class BeeTunnelEnv(gym.Env):
         start = options.get("position")
         p0 = np.asarray(start, dtype=np.float64) if start is not None \
             else self.tunnel.sample_spawn(self.np_random, options.get("spawn", self.spawn))
-        self.quad.set_wind(self._draw_wind(options.get("wind", self.wind)),
+        wind = _wind_spec(options["wind"]) if "wind" in options else self.wind
+        self.quad.set_wind(self._draw_wind(wind),
                            np.random.default_rng(int(self.np_random.integers(2**63))))
         self.quad.reset(position=p0, velocity=(0.0, 0.0, 0.0), yaw=HEADING, on_ground=False)
         self.target = self.task.initial_target()
@@ -199,12 +200,12 @@ class BeeTunnelEnv(gym.Env):
             return int(self.np_random.choice(n, p=w / w.sum()))
         return int(self.np_random.integers(n))
 
-    def _draw_wind(self, spec: dict[str, Any] | Any) -> Wind | None:
-        if spec is None or isinstance(spec, Wind):
-            return spec
-        spec = _wind_spec(spec)
+    def _draw_wind(self, spec: dict[str, Any] | None) -> Wind | None:
+        """This episode's wind from a ``_wind_spec`` dict: each [lo, hi] drawn uniformly."""
+        if spec is None:
+            return None
         return Wind(**{k: float(self.np_random.uniform(*v)) if isinstance(v, list) else v
-                       for k, v in (spec or {}).items()})
+                       for k, v in spec.items()})
 
     def _info(self) -> dict[str, Any]:
         s = self.quad.state
@@ -224,7 +225,7 @@ class BeeTunnelEnv(gym.Env):
             "tunnels": list(self.tunnel_names), "spawn": self.spawn, "generated": self.generated,
             "camera": asdict(self.camera_config), "frame_stack": self.frame_stack,
             "task": self.task.to_dict(), "airframe": self.airframe, "wind": self.wind,
-            "pool": len(self.pool), "pool_share": self.pool_share,
+            "pool": len(self._pool), "pool_share": self.pool_share,
             "pool_replay": self.pool_replay,
         }
 

@@ -7,8 +7,10 @@ at once; a second sim could bind the same UDP port silently.
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import time
+from collections.abc import Iterator
 
 import pytest
 from pymavlink import mavutil
@@ -25,6 +27,18 @@ def port_of(ap: Autopilot) -> int:
     return int(ap.urls[0].rsplit(":", 1)[1])
 
 
+@contextlib.contextmanager
+def every_slot_taken(ap: Autopilot) -> Iterator[list[socket.socket]]:
+    """MAX_PEERS TCP connections to the autopilot, closed afterwards whatever happens."""
+    socks = [socket.create_connection(("127.0.0.1", port_of(ap)))
+             for _ in range(endpoints.MAX_PEERS)]
+    try:
+        yield socks
+    finally:
+        for s in socks:
+            s.close()
+
+
 def packet(msg: v20.MAVLink_message, seq: int = 0) -> bytes:
     codec = v20.MAVLink(None, srcSystem=255, srcComponent=190)
     codec.seq = seq % 256
@@ -34,9 +48,7 @@ def packet(msg: v20.MAVLink_message, seq: int = 0) -> bytes:
 def test_idle_tcp_connections_cannot_hold_every_slot(ap, monkeypatch) -> None:
     """MAX_PEERS silent sockets, then a real client: it gets in by evicting a silent one."""
     monkeypatch.setattr(endpoints, "IDLE_EVICT_S", 0.3)
-    idle = [socket.create_connection(("127.0.0.1", port_of(ap))) for _ in
-            range(endpoints.MAX_PEERS)]
-    try:
+    with every_slot_taken(ap):
         ap.step(0.05)
         assert len(ap._links.peers) == endpoints.MAX_PEERS
         time.sleep(0.4)  # every idle one is now silent longer than IDLE_EVICT_S
@@ -52,17 +64,12 @@ def test_idle_tcp_connections_cannot_hold_every_slot(ap, monkeypatch) -> None:
             assert len(ap._links.peers) == endpoints.MAX_PEERS
         finally:
             c.close()
-    finally:
-        for s in idle:
-            s.close()
 
 
 def test_a_talking_tcp_client_is_not_evicted(ap, monkeypatch) -> None:
     """The eviction takes the silent, never one that spoke within IDLE_EVICT_S."""
     monkeypatch.setattr(endpoints, "IDLE_EVICT_S", 0.3)
-    socks = [socket.create_connection(("127.0.0.1", port_of(ap))) for _ in
-             range(endpoints.MAX_PEERS)]
-    try:
+    with every_slot_taken(ap) as socks:
         ap.step(0.05)
         time.sleep(0.4)
         hb = packet(v20.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
@@ -76,9 +83,6 @@ def test_a_talking_tcp_client_is_not_evicted(ap, monkeypatch) -> None:
             assert late.recv(1) == b""  # refused: closed at once
         finally:
             late.close()
-    finally:
-        for s in socks:
-            s.close()
 
 
 def test_udp_source_ports_cannot_push_a_ground_station_out() -> None:

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 
 from bee_sitl.camera import CameraConfig
-from bee_sitl.config import option, parse_numbers, parse_wind
+from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option, parse_numbers
 from bee_sitl.frames import DEFAULT_ENDPOINT, ZENOH_CONFIG_OPTION, parse_vehicle
 from vehicle import DEFAULT_AIRFRAME, Wind
 from vehicle.autopilot import DEFAULT_HOME, DEFAULT_URL
@@ -27,23 +27,13 @@ def parse_home(text: str) -> tuple[float, float, float]:
     return lat, lon, alt
 
 
-STILL_AIR = (0.0, 0.0)
-# The world's wind options, shared with `bee-sitl sitl` (which passes them to its sim).
-WIND_OPTION: dict = {"help": "steady wind NORTH,EAST (m/s, where the air moves; EAST is the "
-                     "tunnel's crosswind), through JSBSim's atmosphere", "parse": parse_wind,
-                     "metavar": "N,E"}
-GUST_OPTION: dict = {"help": "peak of gusts in random horizontal directions, m/s (0: none), "
-                     "through JSBSim's atmosphere", "minimum": 0.0}
-
-
 @dataclass
 class SimConfig:
     """``bee-sitl sim``: the world process; every default here is the command's default."""
 
     def wind_model(self) -> Wind | None:
         """The JSBSim wind this world flies in (None: still air)."""
-        w = Wind(north=self.wind[0], east=self.wind[1], gust=self.gust)
-        return None if w.calm else w
+        return Wind.from_options(self.wind, self.gust)
 
     tunnel: str = field(default="basic", metadata=option("tunnel name, index or path"))
     mavlink: tuple[str, ...] = field(default=(DEFAULT_URL,), metadata=option(

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from bee_sitl.config import option
-from bee_sitl.flight.config import DEFAULT_HOME, GUST_OPTION, STILL_AIR, WIND_OPTION, parse_home
+from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
+from bee_sitl.flight.config import DEFAULT_HOME, parse_home
 from bee_sitl.frames import ZENOH_CONFIG_OPTION, parse_vehicle
 
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 import tunnels
-from bee_sitl.config import option, parse_wind
+from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.jsonfile import write_json
 from bee_sitl.learning.checkpoint import env_kwargs as checkpoint_env
@@ -29,6 +29,7 @@ from tunnels import Tunnel
 from vehicle import Wind
 
 CENTRING_MARGIN = 1.0  # m: an x is obstacle-free if no column or baffle lies within this
+BATCH = 16  # episodes stepped together (one policy call); also a parallel run's shard
 
 
 @dataclass
@@ -75,7 +76,7 @@ class EpisodeRunner:
     for the longest one on every env; here a finished episode's env leaves the batch.
     """
 
-    def __init__(self, env_kwargs: dict[str, Any] | None = None, batch: int = 16) -> None:
+    def __init__(self, env_kwargs: dict[str, Any] | None = None, batch: int = BATCH) -> None:
         self.kwargs = dict(env_kwargs or {})
         self.batch = batch
         self.envs: list[BeeTunnelEnv] = []
@@ -138,7 +139,7 @@ def run_episodes(
     seed: int = 0,
     env_kwargs: dict[str, Any] | None = None,
     spawn: str = "test",
-    batch: int = 16,
+    batch: int = BATCH,
     on_episode: Callable[[Episode], None] | None = None,
 ) -> list[Episode]:
     """Run `episodes` deterministic episodes on each tunnel; act maps (B, C, H, W) -> (B, 2)."""
@@ -163,7 +164,7 @@ def _shard(policy: str, kwargs: dict[str, Any], names: Sequence[str], episodes: 
 def run_parallel(policy: str, tunnel_names: Sequence[str], episodes: int, seed: int = 0,
                  env_kwargs: dict[str, Any] | None = None, spawn: str = "test", jobs: int = 2,
                  on_shard: Callable[[int], None] | None = None,
-                 shard: int = 16) -> list[Episode]:
+                 shard: int = BATCH) -> list[Episode]:
     """``run_episodes`` of a checkpoint on ``jobs`` processes (concurrent.futures' pool), in
     shards of ``shard`` episodes: bit for bit the episodes ``run_episodes(..., batch=shard)``
     runs on one core."""
@@ -249,11 +250,8 @@ class EvalConfig:
         "never trained or validated on)", parse=int, minimum=1))
     episodes: int | None = field(default=None, metadata=option(
         "episodes per tunnel (default: 32, or 2 per generated tunnel)", parse=int, minimum=1))
-    wind: tuple[float, float] = field(default=(0.0, 0.0), metadata=option(
-        "steady wind NORTH,EAST (m/s; EAST is the crosswind), JSBSim's", parse=parse_wind,
-        metavar="N,E"))
-    gust: float = field(default=0.0, metadata=option(
-        "peak of JSBSim cosine gusts, m/s (0: none)", minimum=0.0))
+    wind: tuple[float, float] = field(default=STILL_AIR, metadata=option(**WIND_OPTION))
+    gust: float = field(default=0.0, metadata=option(**GUST_OPTION))
     spawn: str = field(default="test", metadata=option("spawn regions",
                                                        choices=("test", "train")))
     seed: int = field(default=0, metadata=option("seeds the episodes"))
@@ -278,9 +276,9 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     else:
         names = tunnels.parse_spec(cfg.tunnel) if cfg.tunnel else tuple(env_opts["tunnels"])
     episodes = cfg.episodes or (2 if cfg.generated else 32)
-    wind = Wind(north=cfg.wind[0], east=cfg.wind[1], gust=cfg.gust)
-    kwargs = {**checkpoint_env(meta), "wind": None if wind.calm else wind}
-    jobs = cfg.jobs or min(os.cpu_count() or 1, math.ceil(episodes * len(names) / 16))
+    wind = Wind.from_options(cfg.wind, cfg.gust)
+    kwargs = {**checkpoint_env(meta), "wind": wind}
+    jobs = cfg.jobs or min(os.cpu_count() or 1, math.ceil(episodes * len(names) / BATCH))
     with bar(episodes * len(names), "eval", "ep", leave=False) as b:
         if jobs > 1:
             eps = run_parallel(str(policy), names, episodes, seed, kwargs, spawn, jobs,
@@ -295,7 +293,7 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     else:
         summary, extra = summarise(eps), {}
     result = {"policy": str(policy), "spawn": spawn, "seed": seed, "episodes_per_tunnel": episodes,
-              "wind": wind.to_dict(), "summary": summary, **extra}
+              "wind": (wind or Wind()).to_dict(), "summary": summary, **extra}
     if cfg.out:
         write_eval(Path(cfg.out), result, eps)
     return result, eps

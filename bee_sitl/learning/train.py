@@ -165,7 +165,8 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
     names = tunnels.parse_spec(cfg.tunnels)
     train_pool, val_pool = cfg.pools()
     kw = {**cfg.env_kwargs(), "tunnels": names, "spawn": "train",
-          "pool": [str(p) for p in train_pool], "pool_share": r.pool_share,
+          "pool": [tunnels.load(p) for p in train_pool],  # once for all r.n_envs envs
+          "pool_share": r.pool_share,
           "pool_replay": r.pool_replay, "wind": r.wind}
     env = DummyVecEnv([lambda: Monitor(BeeTunnelEnv(**kw)) for _ in range(r.n_envs)])
     last, best = folder / "last.zip", folder / "best.zip"
@@ -189,6 +190,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
             csv.writer(fh).writerow(EVAL_FIELDS + per_tunnel)
     start = time.perf_counter()
     timer = _timer_callback()
+    identity, command = cfg.identity(), _command()  # the same for every epoch's metadata
     while epoch < r.epochs:
         if r.anneal_lr:
             model.learning_rate = r.ppo["learning_rate"] * (1.0 - epoch / r.epochs)
@@ -199,8 +201,9 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
         t1 = time.perf_counter()
         epoch += 1
         meta = {"epoch": epoch, "agent": agent, "seed": cfg.agent_seed(agent), "env": env_options,
-                "train": cfg.identity(), "recipe": r.name, "timesteps": model.num_timesteps,
-                "command": _command(), "wall_s": round(spent + t1 - start, 2)}
+                "train": identity, "recipe": r.name, "timesteps": model.num_timesteps,
+                "command": command, "wall_s": round(spent + t1 - start, 2)}
+        validated = None  # the validation success rate, on the epochs that have one
         if epoch % r.validate_every == 0 or epoch == r.epochs:
             act = policy_actor(model)
             seed = VALIDATION_SEED + agent
@@ -216,7 +219,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
                 model.logger.record(f"validation/{key}", a[key])
             cells = [summary[n]["success_rate"] for n in names]
             if gen:
-                cells.append(sum(e.outcome == "success" for e in gen) / len(gen))
+                cells.append(summarise(gen)["all"]["success_rate"])
             for name, v in zip(per_tunnel, cells, strict=True):
                 model.logger.record(f"validation/{name}", v)
             model.logger.dump(step=model.num_timesteps)
@@ -235,10 +238,9 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
             if cfg.save_every_epoch:
                 model.save(str(folder / f"epoch{epoch:03d}.zip"))
                 write_meta(folder / f"epoch{epoch:03d}.zip", **meta)
-            if queue is not None:
-                queue.put((agent, epoch, a["success_rate"]))
-        elif queue is not None:
-            queue.put((agent, epoch, None))
+            validated = a["success_rate"]
+        if queue is not None:
+            queue.put((agent, epoch, validated))
         model.save(str(last))
         write_meta(last, **meta)
     return best

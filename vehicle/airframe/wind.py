@@ -69,6 +69,12 @@ class Wind:
         return asdict(self)
 
     @classmethod
+    def from_options(cls, north_east: tuple[float, float], gust: float) -> Wind | None:
+        """``--wind N,E`` and ``--gust G`` as one Wind; None in still air."""
+        w = cls(north=north_east[0], east=north_east[1], gust=gust)
+        return None if w.calm else w
+
+    @classmethod
     def parse(cls, value: Any) -> Wind | None:
         """None, a Wind, a crosswind in m/s (east), (north, east) or a dict of fields."""
         if value is None or isinstance(value, Wind):
@@ -90,6 +96,9 @@ class WindModel:
         self._rng = np.random.default_rng(0)
         self._next_gust = math.inf
         self._enabled = False
+        # what velocity_wind reads once per physics frame: cached nodes, as fdm.py does
+        self._total = [fdm.node(f"atmosphere/total-wind-{a}-fps").get_double_value
+                       for a in ("north", "east", "down")]
 
     def set(self, wind: Wind | None, rng: np.random.Generator | None = None) -> None:
         """The wind from the next reset on; ``rng`` draws the gusts (seeded by the caller)."""
@@ -141,6 +150,4 @@ class WindModel:
         reports."""
         if not self._enabled:
             return np.zeros(3)
-        f = self._fdm
-        return np.array([f["atmosphere/total-wind-north-fps"], f["atmosphere/total-wind-east-fps"],
-                         f["atmosphere/total-wind-down-fps"]]) * FT
+        return np.array([read() for read in self._total]) * FT
