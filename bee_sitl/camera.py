@@ -132,6 +132,8 @@ class FlowCamera:
         self.rays = rays / np.linalg.norm(rays, axis=1, keepdims=True)
         self.shape = (H, W)
         self._dx, self._dy, self._dz = (np.empty(W * H) for _ in range(3))  # scratch
+        self._scratch: tuple[np.ndarray, ...] | None = None  # observe()'s, made on first use
+        self._no_rates = np.zeros(3)
 
     @property
     def obs_shape(self) -> tuple[int, int, int]:
@@ -153,22 +155,39 @@ class FlowCamera:
         """
         H, W = self.shape
         n = H * W
+        depth, rng = np.empty(n), np.empty(n)
+        hit, flow = np.empty(n, dtype=np.int32), np.empty((2, n))
+        obs = obs_out.reshape(3, n) if obs_out is not None else np.empty((3, n), np.float32)
+        self._cast(tunnel, position, R_world_from_body, velocity, body_rates,
+                   depth, rng, hit, flow, obs)
+        return Frame(depth=depth.reshape(H, W), range=rng.reshape(H, W), hit=hit.reshape(H, W),
+                     flow=flow.reshape(2, H, W), obs=obs.reshape(3, H, W))
+
+    def observe(self, tunnel: Tunnel, position: np.ndarray, R_world_from_body: np.ndarray,
+                velocity: np.ndarray, body_rates: np.ndarray | None,
+                obs_out: np.ndarray) -> None:
+        """Only the observation, into ``obs_out`` ((3, H, W) float32): what a training or
+        evaluation step needs. Depth, range, hits and flow go to scratch arrays reused from
+        frame to frame instead of a new Frame's."""
+        if self._scratch is None:
+            n = self.shape[0] * self.shape[1]
+            self._scratch = (np.empty(n), np.empty(n), np.empty(n, dtype=np.int32),
+                             np.empty((2, n)))
+        self._cast(tunnel, position, R_world_from_body, velocity, body_rates, *self._scratch,
+                   obs_out.reshape(3, -1))
+
+    def _cast(self, tunnel: Tunnel, position: np.ndarray, R_world_from_body: np.ndarray,
+              velocity: np.ndarray, body_rates: np.ndarray | None, depth: np.ndarray,
+              rng: np.ndarray, hit: np.ndarray, flow: np.ndarray, obs: np.ndarray) -> None:
         R_wc = np.ascontiguousarray(R_world_from_body @ R_BODY_FROM_CAM)
         V_cam = R_wc.T @ np.asarray(velocity, dtype=np.float64)
         W_cam = (R_BODY_FROM_CAM.T @ np.asarray(body_rates, dtype=np.float64)
-                 if body_rates is not None else np.zeros(3))
-        depth = np.empty(n)
-        rng = np.empty(n)
-        hit = np.empty(n, dtype=np.int32)
-        flow = np.empty((2, n))
-        obs = obs_out.reshape(3, n) if obs_out is not None else np.empty((3, n), np.float32)
+                 if body_rates is not None else self._no_rates)
         p = tunnel.primitives
         _render(np.asarray(position, dtype=np.float64), R_wc, self.rays, self.u, self.v,
                 self.f, V_cam, W_cam, self.config.angular, self.config.log_magnitude,
                 self.config.max_range, p.segments, p.seg_top, p.ellipses, p.ell_top,
                 self._dx, self._dy, self._dz, depth, rng, hit, flow, obs)
-        return Frame(depth=depth.reshape(H, W), range=rng.reshape(H, W), hit=hit.reshape(H, W),
-                     flow=flow.reshape(2, H, W), obs=obs.reshape(3, H, W))
 
 
 def yaw_matrix(yaw: float) -> np.ndarray:

@@ -68,9 +68,10 @@ class BeeTunnelEnv(gym.Env):
         dict of Wind's fields where any value may be [lo, hi], drawn per episode. ``pool``:
         tunnel files (generated ones, ``tunnels.pools``) an episode flies instead of one of
         ``tunnels`` with probability ``pool_share`` (loaded ``Tunnel``s too, so envs built
-        together share one load); with ``pool_replay`` > 0 that share of the
-        draws favours the pool tunnels this env has failed on most (prioritised level replay:
-        weights are each tunnel's smoothed failure rate, (failures + 1) / (episodes + 2)).
+        together share one load); with ``pool_replay`` > 0 that share of the draws, among the
+        pool tunnels and among ``tunnels`` alike, favours the ones this env has failed on most
+        (prioritised level replay: weights are each tunnel's smoothed failure rate,
+        (failures + 1) / (episodes + 2)).
         """
         if not 0.0 <= pool_share <= 1.0:
             raise ValueError(f"pool_share {pool_share}: a probability in [0, 1]")
@@ -86,7 +87,9 @@ class BeeTunnelEnv(gym.Env):
             raise ValueError(f"pool_replay {pool_replay}: a probability in [0, 1]")
         self.pool_replay = float(pool_replay)
         self._pool_runs = np.zeros((len(self._pool), 2))  # episodes, failures per pool tunnel
+        self._named_runs = np.zeros((len(self.tunnel_names), 2))  # the same per named tunnel
         self._pool_index: int | None = None
+        self._named_index: int | None = None
         self.spawn = spawn
         self.generated = generated
         self.generator_options = dict(generator_options or {})
@@ -127,7 +130,7 @@ class BeeTunnelEnv(gym.Env):
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         options = options or {}
-        self._pool_index = None  # set when this episode flies a pool tunnel
+        self._pool_index = self._named_index = None  # which table this episode counts in
         if "tunnel" in options:
             name = options["tunnel"]
             if name not in self._tunnels:  # kept: evaluation resets on it again
@@ -136,11 +139,11 @@ class BeeTunnelEnv(gym.Env):
         elif self.generated:
             self.scene.tunnel = tunnels_.generate(self.np_random, **self.generator_options)
         elif self._pool and self.np_random.random() < self.pool_share:
-            self._pool_index = self._draw_pool()
+            self._pool_index = self._draw(self._pool_runs)
             self.scene.tunnel = self._pool[self._pool_index]
         else:
-            self.scene.tunnel = self._tunnels[self.tunnel_names[
-                int(self.np_random.integers(len(self.tunnel_names)))]]
+            self._named_index = self._draw(self._named_runs)
+            self.scene.tunnel = self._tunnels[self.tunnel_names[self._named_index]]
         start = options.get("position")
         p0 = np.asarray(start, dtype=np.float64) if start is not None \
             else self.tunnel.sample_spawn(self.np_random, options.get("spawn", self.spawn))
@@ -154,7 +157,7 @@ class BeeTunnelEnv(gym.Env):
         self.outcome = None
         self.trajectory = [self.quad.state.position.copy()]
         self._frames.clear()
-        self.scene.render(obs_out=self._frames.newest())
+        self.scene.observe(self._frames.newest())
         return self._frames.array.copy(), self._info()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
@@ -178,9 +181,13 @@ class BeeTunnelEnv(gym.Env):
             reward = task.out_of_bounds_reward
         truncated = self.outcome is Outcome.TIMEOUT
         terminated = self.outcome is not None and not truncated
-        if self.outcome is not None and self._pool_index is not None:
-            self._pool_runs[self._pool_index] += (1.0, self.outcome is not Outcome.SUCCESS)
-        self.scene.render(obs_out=self._frames.newest())
+        if self.outcome is not None:
+            failed = (1.0, self.outcome is not Outcome.SUCCESS)
+            if self._pool_index is not None:
+                self._pool_runs[self._pool_index] += failed
+            elif self._named_index is not None:
+                self._named_runs[self._named_index] += failed
+        self.scene.observe(self._frames.newest())
         return self._frames.array.copy(), float(reward), terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:
@@ -192,10 +199,12 @@ class BeeTunnelEnv(gym.Env):
                             self.quad.state.euler[2])
 
     # ---- helpers ---------------------------------------------------------------------------
-    def _draw_pool(self) -> int:
-        n = len(self._pool)
+    def _draw(self, runs: np.ndarray) -> int:
+        """A tunnel of a group (its rows of episodes, failures): uniformly, or with
+        probability pool_replay in proportion to its smoothed failure rate."""
+        n = len(runs)
         if self.pool_replay > 0.0 and self.np_random.random() < self.pool_replay:
-            episodes, failures = self._pool_runs.T
+            episodes, failures = runs.T
             w = (failures + 1.0) / (episodes + 2.0)
             return int(self.np_random.choice(n, p=w / w.sum()))
         return int(self.np_random.integers(n))

@@ -40,6 +40,12 @@ class Scene:
         return self.camera.render(self.tunnel, s.position, s.R_world_from_body, s.velocity,
                                   s.body_rates, obs_out=obs_out)
 
+    def observe(self, obs_out: np.ndarray) -> None:
+        """Only the camera's observation now, into ``obs_out`` (the env's every step)."""
+        s = self.quad.state
+        self.camera.observe(self.tunnel, s.position, s.R_world_from_body, s.velocity,
+                            s.body_rates, obs_out)
+
     def clearance(self) -> tuple[float, int]:
         """Distance from the vehicle's CG to the nearest wall, column or baffle, and its code.
 

@@ -51,8 +51,14 @@ class Task:
 
     def integrate(self, target: np.ndarray, action: np.ndarray) -> np.ndarray:
         """v ← clip(v + a·dt, −v_max, v_max) per axis, a = a_max·clip(action, −1, 1)."""
-        a = self.a_max * np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        return np.clip(target + a * self.dt, -self.v_max, self.v_max)
+        # On Python floats, the same operations in the same order as numpy's: np.clip's
+        # dispatch cost more than the rest of an env step's bookkeeping together.
+        a_max, dt, v = self.a_max, self.dt, self.v_max
+        out = np.empty(2)
+        for i in range(2):
+            a = a_max * min(max(float(action[i]), -1.0), 1.0)
+            out[i] = min(max(float(target[i]) + a * dt, -v), v)
+        return out
 
     def check_period(self, control_period: float) -> None:
         """The task's dt must be the vehicle's control period: one action per period.
@@ -134,14 +140,18 @@ class FrameStack:
         return self.array
 
 
-def deterministic_action(net: Any, obs: np.ndarray) -> np.ndarray:
+def deterministic_action(net: Any, obs: np.ndarray, target: np.ndarray | None = None
+                         ) -> np.ndarray:
     """The policy's deterministic actions for a batch (B, C, H, W): the mean, clipped to [-1, 1].
 
-    ``net`` is a ``bee_sitl.learning.policy.MeanAction``; evaluation, the onboard process and
-    model selection all act through this one call.
+    ``net`` is a ``bee_sitl.learning.policy.MeanAction`` (it sees the observation only) or a
+    flow law (``bee_sitl.laws``: it also reads the target velocities (B, 2) it steers);
+    evaluation, the onboard process and model selection all act through this one call.
     """
     import torch
 
     with torch.no_grad():
-        out = net(torch.as_tensor(np.asarray(obs, np.float32))).numpy()
+        x = torch.as_tensor(np.asarray(obs, np.float32))
+        out = (net(x) if target is None
+               else net(x, torch.as_tensor(np.asarray(target, np.float32)))).numpy()
     return np.clip(out, -1.0, 1.0)

@@ -5,7 +5,7 @@
 
 `bee-sitl train` itself keeps each agent's best.zip: the epoch with the best validation
 (training spawn regions with seeds no test uses, and for the robust recipe generated
-validation tunnels; success rate, then mean progress, the latest epoch on ties). This script
+validation tunnels and a crosswind; the rule is in bee_sitl/learning/train.py). This script
 only strips the optimizer's state (the file shrinks to 40 %) and writes the set's README. The
 shipped agents are then judged by `bee-sitl eval` on the test spawns, like any checkpoint.
 (The paper set in bee_sitl/agents/ was picked before training kept best.zip, by a separate

@@ -70,3 +70,14 @@ def test_analyse_writes_the_papers_figures_and_the_finding(tmp_path: Path) -> No
     assert f["agent0"] != f["agent1"]  # two agents, explained separately
     for name in ("attention_frame.png", "attention_agents.png", "attention.gif"):
         assert (out / name).stat().st_size > 5_000
+
+
+def test_analyse_takes_a_flow_law_and_maps_its_weights(tmp_path: Path) -> None:
+    rec = record_flight(tmp_path / "run.mcap", 12)
+    out = tmp_path / "law"
+    assert main(["analyse", str(rec), "--policy", "bee-law:centring", "--out", str(out),
+                 "--no-animation", "--jobs", "1"]) == 0
+    res = json.loads((out / "attention.json").read_text())
+    assert res["policies"] == ["bee-law:centring"] and res["additivity_error"] == [0.0]
+    assert np.isfinite(res["finding"]["agent0"]["edge_ratio"])
+    assert (out / "attention_agents.png").is_file()

@@ -164,3 +164,27 @@ def test_pool_replay_favours_the_tunnels_failed_most() -> None:
     assert env._pool_runs.sum(axis=0).tolist() == env._pool_runs[i].tolist()
     with pytest.raises(ValueError, match="pool_replay"):
         BeeTunnelEnv(pool=pool, pool_replay=2.0)
+
+
+def test_replay_favours_the_named_tunnels_failed_most_too() -> None:
+    env = BeeTunnelEnv(tunnels="basic,three,wide", pool_replay=1.0)
+    env._named_runs[:] = [[10, 0], [10, 0], [10, 10]]  # the wide tunnel fails every time
+    names = []
+    for seed in range(600):
+        env.reset(seed=seed)
+        names.append(env.tunnel.name)
+    assert abs(names.count("wide") - 600 * 11 / 13) < 50  # weights 1/12, 1/12, 11/12
+    env._named_runs[:] = 0  # an episode counts in its tunnel's row when it ends
+    env.reset(seed=3)
+    i = env.tunnel_names.index(env.tunnel.name)
+    done, info = False, {}
+    while not done:
+        _, _, term, trunc, info = env.step(np.array([1.0, 1.0], np.float32))  # into a wall
+        done = term or trunc
+    assert env._named_runs[i].tolist() == [1.0, float(info["outcome"] != "success")]
+    assert env._named_runs.sum() == env._named_runs[i].sum()
+    # an evaluation episode (tunnel given) counts nowhere
+    env.reset(seed=4, options={"tunnel": "basic"})
+    for _ in range(3):
+        env.step(np.zeros(2, np.float32))
+    assert env._named_runs.sum() == env._named_runs[i].sum()

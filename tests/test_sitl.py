@@ -18,13 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 import tunnels
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.flight.launch import free_port
-from bee_sitl.learning.checkpoint import load_policy, shipped_agents
-from bee_sitl.learning.policy import MeanAction
+from bee_sitl.learning.actors import load_actor
+from bee_sitl.learning.checkpoint import shipped_agents
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 PY = [sys.executable, "-m", "bee_sitl.cli"]
@@ -72,36 +71,38 @@ def agent() -> Path:
     return agents[0]
 
 
-def in_process_trajectory(policy: Path, tunnel: str, seed: int) -> tuple[np.ndarray, str]:
-    model, _ = load_policy(policy)
-    net = MeanAction(model.policy).eval()
+def in_process_trajectory(policy: Path | str, tunnel: str, seed: int) -> tuple[np.ndarray, str]:
+    actor = load_actor(policy)  # a checkpoint, or a flow law that reads the target it steers
     start = tunnels.load(tunnel).sample_spawn(np.random.default_rng(seed), "test")
     env = BeeTunnelEnv(tunnels=tunnel)
     obs, info = env.reset(seed=0, options={"tunnel": tunnel, "position": start})
     traj = [info["position"]]
     while True:
-        with torch.no_grad():
-            a = np.clip(net(torch.as_tensor(obs[None])).numpy()[0], -1, 1)
-        obs, _, term, trunc, info = env.step(a)
+        obs, _, term, trunc, info = env.step(actor(obs[None], env.target[None])[0])
         traj.append(info["position"])
         if term or trunc:
             return np.array(traj), info["outcome"]
 
 
-def test_lockstep_over_mavlink_and_zenoh_reproduces_the_env(tmp_path: Path, agent: Path) -> None:
+@pytest.mark.parametrize("which", ["agent", "flow law"])
+def test_lockstep_over_mavlink_and_zenoh_reproduces_the_env(tmp_path: Path, agent: Path,
+                                                            which: str) -> None:
+    policy = agent if which == "agent" else "bee-law:avoidance"
     stack = Stack(tmp_path, "--tunnel", "basic", "--lockstep", "--start", "air", "--seed", "3")
     try:
-        fly = stack.fly(agent)
+        fly = stack.fly(policy)
         assert fly.wait(180) in (0, 1), fly.stderr.read()
         res = json.loads(stack.result.read_text())
     finally:
         stack.stop()
-    expected, outcome = in_process_trajectory(agent, "basic", 3)
+    expected, outcome = in_process_trajectory(policy, "basic", 3)
     flown = np.array(res["trajectory"])
-    assert res["outcome"] == outcome and res["lost_frames"] == 0
+    assert res["outcome"] == outcome == "success" and res["lost_frames"] == 0
     assert len(flown) == len(expected)
-    # the only difference: setpoints cross MAVLink as float32
-    assert np.abs(flown - expected).max() < 1e-3
+    # the only difference: setpoints cross MAVLink as float32. The agent's graded commands keep
+    # that rounding below a millimetre; the law's bang-bang ones (its whole wish in one control
+    # period) amplify it, measured 5.6 cm at most over the flight
+    assert np.abs(flown - expected).max() < (1e-3 if which == "agent" else 0.1)
 
 
 def wait_for(cond, timeout: float, what: str) -> None:
@@ -232,7 +233,14 @@ def launch(script: Path, *args: str) -> subprocess.Popen:
     """The launcher in a process group of its own, so :func:`end` can reach its children even
     when a failed assertion skipped the Ctrl-C that ends them."""
     return subprocess.Popen([sys.executable, str(script), *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_default_sigint)
+
+
+def _default_sigint() -> None:
+    """A test run started as a shell's background job has SIGINT ignored, and an ignored signal
+    is inherited: Python then installs no KeyboardInterrupt handler, and Ctrl-C does nothing."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def end(p: subprocess.Popen) -> None:

@@ -147,11 +147,16 @@ def test_robust_recipe_trains_on_generated_tunnels_in_wind(tmp_path: Path,
     best = train_agent(cfg, 0)
     meta = read_meta(best)
     assert meta["recipe"] == "robust" and meta["env"]["wind"] == small.wind
-    assert meta["env"]["pool"] == 2 and meta["validation"]["episodes"] == 1 + 2
+    # 1 still-air episode, 2 generated tunnels, 1 episode in each of the two crosswinds
+    assert meta["env"]["pool"] == 2 and meta["validation"]["episodes"] == 1 + 2 + 2
     assert len(list((tmp_path / "tunnels" / "train").glob("*.toml"))) == 2
     with (tmp_path / "agent0" / "eval.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [int(r["epoch"]) for r in rows] == [2] and "success_generated" in rows[0]
+    row = rows[0]
+    cells = [float(row[k]) for k in ("success_basic", "success_generated", "success_wind+1",
+                                     "success_wind-1")]
+    assert meta["validation"]["score"][0] == min(cells)  # one tunnel: its rate is its worst
 
 
 def test_eval_on_the_generated_benchmark_and_in_wind(tmp_path: Path) -> None:

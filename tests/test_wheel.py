@@ -57,9 +57,11 @@ def test_the_wheel_carries_the_data_the_main_job_reads(installed: Path, tmp_path
                         "from vehicle.airframe.params import load_params;"
                         "print(bee_sitl.__file__); print(len(tunnels.load('basic').columns));"
                         "print(len(shipped_agents())); print(len(load_params()));"
-                        "print(len(shipped_agents('robust'))); print(len(tunnels.benchmark()))")
+                        "print(len(shipped_agents('robust'))); print(len(tunnels.benchmark()));"
+                        "from bee_sitl.laws import load_law;"
+                        "print(load_law('bee-law').params.k_edge)")  # the laws' data files
     assert res.returncode == 0, res.stderr
-    where, _columns, agents, params, robust, bench = res.stdout.split()
+    where, _columns, agents, params, robust, bench, _k_edge = res.stdout.split()
     assert Path(where).is_relative_to(installed)  # not the checkout's editable install
     assert int(agents) == 4 and int(params) > 0
     assert int(robust) == 4 and int(bench) == 64  # the robust set, the generated benchmark

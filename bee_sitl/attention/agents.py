@@ -88,7 +88,17 @@ def analyse_agents(policies: Sequence[str | Path], frames: np.ndarray, *,
 
 def _agent_job(a: int, policy: str, frames: np.ndarray, bg_idx: np.ndarray, sigma: float,
                engine: str, report: AgentProgress | None) -> dict[str, Any]:
-    """One agent's explanation, reduced to what the analysis keeps (SHAP values are large)."""
+    """One agent's explanation, reduced to what the analysis keeps (SHAP values are large);
+    a flow law's is its analytic weights (``attention.laws``)."""
+    from bee_sitl.laws import is_law_spec
+
+    if is_law_spec(policy):
+        from bee_sitl.attention.laws import law_job
+
+        out = law_job(policy, frames, sigma)
+        if report is not None:
+            report(a, len(frames), len(frames))
+        return out
     cb = (lambda d, t: report(a, d, t)) if report is not None else None
     net = mean_action_net(policy)
     bg = frames[bg_idx]

@@ -82,7 +82,8 @@ class AnalyseConfig:
     recording: str = field(default="", metadata=option(
         "an .mcap file from `bee-sitl record` / sitl.py --record", flag="recording"))
     policy: tuple[str, ...] = field(default=(), metadata=option(
-        "a checkpoint; give it once per agent (default: the shipped four of --agents)",
+        "a checkpoint, once per agent (default: the shipped four of --agents), or a flow law "
+        "(bee-law[:NAME]: its analytic weights instead of SHAP)",
         repeat=True))
     agents: str = field(default="paper", metadata=option(
         "which shipped set explains without --policy: the paper recipe's or the robust "

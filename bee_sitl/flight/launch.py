@@ -61,7 +61,7 @@ class LaunchConfig:
     """``bee-sitl sitl`` and ``scripts/sitl.py``: one flight; every default here is theirs."""
 
     policy: str | None = field(default=None, metadata=option(
-        "checkpoint .zip (default: a shipped agent)"))
+        "checkpoint .zip or a flow law, bee-law[:NAME,K=V] (default: a shipped agent)"))
     tunnel: str = field(default="basic", metadata=option("tunnel name, index or path"))
     lockstep: bool = field(default=False, metadata=option(
         "deterministic, as fast as the processes allow"))

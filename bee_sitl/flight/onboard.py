@@ -5,8 +5,9 @@ NAV_TAKEOFF, SET_POSITION_TARGET_LOCAL_NED (velocity, type_mask 0x0DC7, LOCAL_NE
 NAV_LAND — so ``--mavlink`` pointed at a real autopilot or ArduPilot SITL needs no change.
 The task's rules are ``bee_sitl.task``'s, the env's own: the target velocity is integrated by
 ``Task.integrate`` and sent as the NED velocity of ``task.velocity_ned``, frames are stacked by
-``FrameStack``, the action is ``deterministic_action`` and the flight ends by ``judge``, so a
-policy flies the same task here as in training.
+``FrameStack``, the action is ``deterministic_action`` (through ``learning.actors``: a
+checkpoint's network or a flow law, given the target it steers) and the flight ends by
+``judge``, so a policy flies the same task here as in training.
 """
 
 from __future__ import annotations
@@ -49,7 +50,6 @@ from bee_sitl.task import (
     FrameStack,
     Outcome,
     Task,
-    deterministic_action,
     judge,
     velocity_ned,
 )
@@ -62,7 +62,7 @@ class FlyConfig:
     """``bee-sitl fly``: the onboard process; every default here is the command's default."""
 
     policy: str | None = field(default=None, metadata=option(
-        "checkpoint .zip (default: shipped agent 0)"))
+        "checkpoint .zip or a flow law, bee-law[:NAME,K=V] (default: shipped agent 0)"))
     mavlink: str = field(default=DEFAULT_CLIENT_URL, metadata=option(
         "the autopilot (pymavlink connection string)", parse=parse_mavlink_url))
     tunnel: str = field(default="basic", metadata=option(
@@ -101,8 +101,8 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     import torch
 
     import tunnels
-    from bee_sitl.learning.checkpoint import default_policy, load_policy
-    from bee_sitl.learning.policy import MeanAction
+    from bee_sitl.learning.actors import load_actor
+    from bee_sitl.learning.checkpoint import default_policy
 
     # Frames arrive on a Zenoh thread; a short GIL switch interval hands them to this loop at
     # once instead of after Python's default 5 ms (docs/design-notes.md, "Zenoh callbacks").
@@ -110,8 +110,8 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     torch.set_num_threads(1)
     redraw = progress and interactive()  # a log gets plain lines, not carriage returns
     world = tunnels.load(cfg.tunnel)
-    model, meta = load_policy(cfg.policy or default_policy())
-    net = MeanAction(model.policy).eval()
+    actor = load_actor(cfg.policy or default_policy())  # a checkpoint or a flow law
+    meta = actor.meta
     task = task or Task(**meta["env"]["task"])
     cam = meta["env"]["camera"]
     stack = FrameStack(int(meta["env"]["frame_stack"]), cam["height"], cam["width"])
@@ -181,7 +181,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
             if outcome is not None:
                 result.outcome, result.time = outcome, f.t - t0  # sim time, from the frames
                 break
-            action = deterministic_action(net, stack.push(f.obs)[None])[0]
+            action = actor(stack.push(f.obs)[None], target[None])[0]
             target = task.integrate(target, action)
             link.velocity(*velocity_ned(target), f.t)
             answered = f.seq

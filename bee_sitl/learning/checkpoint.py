@@ -41,7 +41,12 @@ def write_meta(ckpt: str | Path, **fields: Any) -> Path:
 
 
 def read_meta(ckpt: str | Path) -> dict[str, Any]:
-    """Metadata of a checkpoint; one clear line if the checkpoint or its metadata is missing."""
+    """Metadata of a checkpoint (or of a law spec, ``bee_sitl.laws``: the options it is flown
+    with); one clear line if the checkpoint or its metadata is missing."""
+    from bee_sitl.laws import is_law_spec, law_meta
+
+    if is_law_spec(ckpt):
+        return law_meta(ckpt)
     ckpt = Path(ckpt)
     if not ckpt.is_file():
         raise ValueError(f"{ckpt}: no such checkpoint; give the path to a .zip written by "

@@ -21,10 +21,11 @@ import tunnels
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.jsonfile import write_json
+from bee_sitl.learning.actors import Actor, load_actor, model_actor
 from bee_sitl.learning.checkpoint import env_kwargs as checkpoint_env
-from bee_sitl.learning.checkpoint import load_policy
+from bee_sitl.learning.memory import keep_freed_memory
 from bee_sitl.scene import min_clearance
-from bee_sitl.task import Outcome, deterministic_action
+from bee_sitl.task import Outcome
 from tunnels import Tunnel
 from vehicle import Wind
 
@@ -88,16 +89,23 @@ class EpisodeRunner:
 
     def run(
         self,
-        act: Callable[[np.ndarray], np.ndarray],
+        act: Callable[[np.ndarray, np.ndarray], np.ndarray],
         tunnel_names: Sequence[str],
         episodes: int,
         seed: int = 0,
         spawn: str = "test",
         on_episode: Callable[[Episode], None] | None = None,
         only: Sequence[int] | None = None,
+        wind: Wind | None = None,
     ) -> list[Episode]:
-        """``episodes`` per tunnel; act maps (B, C, H, W) -> (B, 2). ``only``: run just these
-        indices of the (tunnel, episode) list, tunnel-major (a shard of a parallel run)."""
+        """``episodes`` per tunnel; act maps observations (B, C, H, W) and the target velocities
+        flown (B, 2) to actions (B, 2) (an ``actors.Actor``). ``only``: run just these
+        indices of the (tunnel, episode) list, tunnel-major (a shard of a parallel run).
+        ``wind``: this call's wind instead of the envs' own (still air unless built with one).
+        """
+        options: dict[str, Any] = {"spawn": spawn}
+        if wind is not None:
+            options["wind"] = wind
         jobs = [(name, ti, k) for ti, name in enumerate(tunnel_names) for k in range(episodes)]
         order = list(range(len(jobs))) if only is None else list(only)
         done: list[tuple[int, Episode]] = []
@@ -108,10 +116,11 @@ class EpisodeRunner:
             for env, j in zip(envs, chunk, strict=False):
                 name, ti, k = jobs[j]
                 obs, info = env.reset(seed=episode_seed(seed, ti, k),
-                                      options={"tunnel": name, "spawn": spawn})
+                                      options={**options, "tunnel": name})
                 running.append((env, j, obs, float(info["position"][0])))
-            while running:
-                actions = act(np.stack([r[2] for r in running]))
+            while running:  # a law steers the target velocity it reads; a network ignores it
+                actions = act(np.stack([r[2] for r in running]),
+                              np.stack([r[0].target for r in running]))
                 nxt = []
                 for (env, j, _, x0), a in zip(running, actions, strict=True):
                     o, _, term, trunc, info = env.step(a)
@@ -133,7 +142,7 @@ class EpisodeRunner:
 
 
 def run_episodes(
-    act: Callable[[np.ndarray], np.ndarray],
+    act: Callable[[np.ndarray, np.ndarray], np.ndarray],
     tunnel_names: Sequence[str],
     episodes: int,
     seed: int = 0,
@@ -142,12 +151,12 @@ def run_episodes(
     batch: int = BATCH,
     on_episode: Callable[[Episode], None] | None = None,
 ) -> list[Episode]:
-    """Run `episodes` deterministic episodes on each tunnel; act maps (B, C, H, W) -> (B, 2)."""
+    """Run `episodes` deterministic episodes on each tunnel with ``act`` (``EpisodeRunner.run``)."""
     return EpisodeRunner(env_kwargs, batch).run(act, tunnel_names, episodes, seed, spawn,
                                                 on_episode)
 
 
-_WORKER: dict[Any, tuple[Callable[[np.ndarray], np.ndarray], EpisodeRunner]] = {}
+_WORKER: dict[Any, tuple[Actor, EpisodeRunner]] = {}
 
 
 def _shard(policy: str, kwargs: dict[str, Any], names: Sequence[str], episodes: int, seed: int,
@@ -155,7 +164,8 @@ def _shard(policy: str, kwargs: dict[str, Any], names: Sequence[str], episodes: 
     """One shard in a worker process; the policy and envs stay for the worker's next shard."""
     key = (policy, repr(kwargs), len(only))
     if key not in _WORKER:
-        _WORKER[key] = (policy_actor(load_policy(policy)[0]), EpisodeRunner(kwargs, len(only)))
+        keep_freed_memory()
+        _WORKER[key] = (load_actor(policy), EpisodeRunner(kwargs, len(only)))
     act, runner = _WORKER[key]
     return list(zip(only, runner.run(act, names, episodes, seed, spawn, only=only),
                     strict=True))
@@ -207,15 +217,9 @@ def summarise(episodes: Sequence[Episode]) -> dict[str, dict[str, float]]:
     return out
 
 
-def policy_actor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
+def policy_actor(model: Any) -> Actor:
     """Deterministic batched actions of an SB3 model (``task.deterministic_action``)."""
-    import torch
-
-    from bee_sitl.learning.policy import MeanAction
-
-    torch.set_num_threads(1)  # many small batches: threads only fight the envs for the cores
-    net = MeanAction(model.policy).eval()
-    return lambda obs: deterministic_action(net, obs)
+    return model_actor(model)
 
 
 def table(summary: dict[str, dict[str, float]]) -> str:
@@ -241,8 +245,9 @@ def table(summary: dict[str, dict[str, float]]) -> str:
 class EvalConfig:
     """``bee-sitl eval``: deterministic test episodes of one checkpoint."""
 
-    policy: str = field(default="", metadata=option("checkpoint .zip from `bee-sitl train`",
-                                                    required=True))
+    policy: str = field(default="", metadata=option(
+        "checkpoint .zip from `bee-sitl train`, or a flow law: bee-law[:NAME,K=V] or a law "
+        ".toml (bee_sitl/laws)", required=True))
     tunnel: str | None = field(default=None, metadata=option(
         "NAME, 1-6, all (default: the tunnels it trained on)"))
     generated: int | None = field(default=None, metadata=option(
@@ -269,7 +274,8 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     policy, spawn, seed = cfg.policy, cfg.spawn, cfg.seed
     if cfg.generated and cfg.tunnel:
         raise ValueError("--generated and --tunnel: give one of them")
-    model, meta = load_policy(policy)
+    actor = load_actor(policy)
+    meta = actor.meta
     env_opts = meta["env"]
     if cfg.generated:
         names = tuple(str(p) for p in tunnels.benchmark(cfg.generated))
@@ -284,7 +290,7 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
             eps = run_parallel(str(policy), names, episodes, seed, kwargs, spawn, jobs,
                                on_shard=b.update)
         else:
-            eps = run_episodes(policy_actor(model), names, episodes, seed=seed,
+            eps = run_episodes(actor, names, episodes, seed=seed,
                                env_kwargs=kwargs, spawn=spawn, on_episode=lambda e: b.update())
     if cfg.generated:  # one row for the set; each tunnel's success rate beside it
         per = summarise(eps)

@@ -35,7 +35,9 @@ class PaperCNN(BaseFeaturesExtractor):
         self.net = net
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        return self.net(observations)
+        # Channels-last: the conv's output then stays channels-last, where this torch's CPU
+        # max-pool is several times faster than on NCHW (benchmarks/train.py); same values.
+        return self.net(observations.contiguous(memory_format=torch.channels_last))
 
 
 def policy_kwargs() -> dict[str, Any]:

@@ -6,11 +6,17 @@
 ``robust`` is ours, for agents that fly tunnels they never saw, in wind: eight envs stepped
 together (SB3's DummyVecEnv) so each update sees 2048 steps from many episodes; a larger
 minibatch and fewer PPO epochs per rollout (a steadier update for the same compute); the
-learning rate annealed linearly to zero (the last epochs stop swinging); half the episodes on
-generated tunnels (``tunnels.pools``' training set, a wider distribution than the benchmark's:
-width, column count, size, ellipticity, placement, baffles), half of those draws favouring the
-tunnels each env has failed on most (prioritised level replay); a crosswind and gusts drawn per
-episode through JSBSim's atmosphere. Validation adds generated tunnels of its own set.
+learning rate annealed linearly to zero (the last epochs stop swinging); 60 % of the episodes on
+512 generated tunnels (``tunnels.pools``' training set, a wider distribution than the
+benchmark's: width, column count, size, ellipticity, placement, baffles); half of the draws,
+among those and among the six paper tunnels alike, favour the tunnels each env has failed on
+most (prioritised level replay: the wide tunnel's big column is where agents crash most); a
+crosswind and gusts drawn per episode through JSBSim's atmosphere; 130 epochs (each costs half
+of what it did when the recipe had 100: ``bee_sitl.learning.memory``). Validation, every 10th
+epoch from the 80th (the annealed rate's late epochs, where the best ones are), adds 64
+generated tunnels of its own set and the training tunnels in a steady crosswind from either
+side, and an epoch is only as good as the worst of the three. README.md has what each of these
+choices did (runs 1-9).
 """
 
 from __future__ import annotations
@@ -52,6 +58,9 @@ class Recipe:
     pool_options: dict[str, Any] = field(default_factory=dict)
     validation_options: dict[str, Any] = field(default_factory=dict)
     wind: dict[str, Any] | None = None  # BeeTunnelEnv's wind option while training
+    validation_wind: tuple[float, ...] = ()  # steady crosswinds (east, m/s) validated too,
+    # validation_episodes per training tunnel in each
+    validate_from: int = 0  # no validation before this epoch (the last one always validates)
     frame_stack: int = 1  # camera frames in the observation, newest first
 
 
@@ -61,8 +70,9 @@ RECIPES: dict[str, Recipe] = {
     "robust": Recipe(
         name="robust",
         ppo={**PAPER_PPO, "batch_size": 256, "n_epochs": 4},
-        n_envs=8, steps_per_epoch=2048, epochs=100, anneal_lr=True, validate_every=10,
-        validation_episodes=4, pool=192, pool_share=0.6, pool_replay=0.5, validation_pool=36,
+        n_envs=8, steps_per_epoch=2048, epochs=130, anneal_lr=True, validate_every=10,
+        validate_from=80, validation_episodes=4, pool=512, pool_share=0.6, pool_replay=0.5,
+        validation_pool=64,
         pool_options=dict(ROBUST_POOL_OPTIONS), validation_options=dict(BENCHMARK_OPTIONS),
-        wind={"east": [-1.5, 1.5], "gust": [0.0, 0.6]}),
+        wind={"east": [-1.5, 1.5], "gust": [0.0, 0.6]}, validation_wind=(1.0, -1.0)),
 }

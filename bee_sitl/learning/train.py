@@ -5,8 +5,9 @@ Read top to bottom like CleanRL: the recipe (``bee_sitl.learning.recipes``: ``pa
 fly; one epoch is one PPO rollout of ``steps_per_epoch`` steps and its update. Every
 ``validate_every`` epochs the deterministic policy is validated on episodes the test never
 uses (the *training* spawn regions with their own seeds, and with ``robust`` generated
-validation tunnels); the best validation so far (its worst training tunnel's success, then the
-success over all its episodes, then mean progress) is kept as ``best.zip`` beside
+validation tunnels and crosswinds); the best validation so far (the worst of: its worst
+training tunnel's success, its generated tunnels' success, its worst tunnel in each crosswind;
+then the success over all its episodes, then mean progress) is kept as ``best.zip`` beside
 ``last.zip``.
 Each validation is a row of ``eval.csv`` (with the epoch's rollout, update and validation
 times) and TensorBoard scalars. A run interrupted at any point resumes from the last
@@ -35,7 +36,7 @@ from bee_sitl.config import option
 from bee_sitl.learning.recipes import PAPER_PPO, RECIPES, Recipe
 from bee_sitl.task import TRAINING_TUNNELS
 from tunnels import pools
-from vehicle import DEFAULT_AIRFRAME
+from vehicle import DEFAULT_AIRFRAME, Wind
 
 __all__ = ["PAPER_PPO", "TrainConfig", "train", "train_agent"]
 
@@ -156,9 +157,11 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
     from bee_sitl.env import BeeTunnelEnv
     from bee_sitl.learning.checkpoint import load_model, read_meta, write_meta
     from bee_sitl.learning.evaluate import EpisodeRunner, policy_actor, summarise
+    from bee_sitl.learning.memory import KeptRolloutBuffer, keep_freed_memory
     from bee_sitl.learning.policy import policy_kwargs
 
     torch.set_num_threads(1)
+    keep_freed_memory()
     r = cfg.plan()
     folder = cfg.folder / f"agent{agent}"
     folder.mkdir(parents=True, exist_ok=True)
@@ -180,11 +183,15 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
         model = PPO("MlpPolicy", env, n_steps=r.steps_per_epoch // r.n_envs,
                     policy_kwargs=policy_kwargs(), seed=cfg.agent_seed(agent), device="cpu",
                     verbose=0, **r.ppo)
+    model.rollout_buffer = KeptRolloutBuffer(  # not a saved setting: checkpoints stay SB3's
+        model.n_steps, env.observation_space, env.action_space, "cpu",
+        gae_lambda=model.gae_lambda, gamma=model.gamma, n_envs=r.n_envs)
     model.set_logger(configure(str(folder / "tb"), ["tensorboard"]))
     env_options = env.envs[0].unwrapped.options()
     runner = EpisodeRunner(cfg.env_kwargs())  # still air: the condition the test reports
     csv_path = folder / "eval.csv"
-    per_tunnel = [f"success_{n}" for n in names] + (["success_generated"] if val_pool else [])
+    per_tunnel = [f"success_{n}" for n in names] + (["success_generated"] if val_pool else []) \
+        + [f"success_wind{w:+g}" for w in r.validation_wind]
     if not csv_path.is_file():
         with csv_path.open("w", newline="") as fh:
             csv.writer(fh).writerow(EVAL_FIELDS + per_tunnel)
@@ -204,22 +211,32 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
                 "train": identity, "recipe": r.name, "timesteps": model.num_timesteps,
                 "command": command, "wall_s": round(spent + t1 - start, 2)}
         validated = None  # the validation success rate, on the epochs that have one
-        if epoch % r.validate_every == 0 or epoch == r.epochs:
+        if (epoch % r.validate_every == 0 and epoch >= r.validate_from) or epoch == r.epochs:
             act = policy_actor(model)
             seed = VALIDATION_SEED + agent
             eps = runner.run(act, names, r.validation_episodes, seed=seed, spawn="train")
             gen = runner.run(act, [str(p) for p in val_pool], 1, seed=seed, spawn="train")
-            summary = summarise(eps + gen)
+            windy = [runner.run(act, names, r.validation_episodes, seed=seed + 1000 * (i + 1),
+                                spawn="train", wind=Wind(east=w))
+                     for i, w in enumerate(r.validation_wind)]
+            summary = summarise(eps + gen + [e for w_eps in windy for e in w_eps])
             a = summary["all"]
-            # the worst training tunnel first: an epoch that fails one tunnel is not the best
-            score = [min(summary[n]["success_rate"] for n in names), a["success_rate"],
-                     a["mean_progress"]]
+            # The worst of: the worst training tunnel in still air, the generated tunnels, the
+            # worst training tunnel in each crosswind. An epoch that fails one is not the best.
+            still = summarise(eps)  # summary's per-tunnel rows would mix in the windy ones
+            cells = [still[n]["success_rate"] for n in names]
+            worst = [min(cells)]
+            if gen:
+                cells.append(summarise(gen)["all"]["success_rate"])
+                worst.append(cells[-1])
+            for w_eps in windy:
+                by = summarise(w_eps)
+                cells.append(by["all"]["success_rate"])
+                worst.append(min(by[n]["success_rate"] for n in names))
+            score = [min(worst), a["success_rate"], a["mean_progress"]]
             validate_s = time.perf_counter() - t1
             for key in ("success_rate", "crash_rate", "mean_progress"):
                 model.logger.record(f"validation/{key}", a[key])
-            cells = [summary[n]["success_rate"] for n in names]
-            if gen:
-                cells.append(summarise(gen)["all"]["success_rate"])
             for name, v in zip(per_tunnel, cells, strict=True):
                 model.logger.record(f"validation/{name}", v)
             model.logger.dump(step=model.num_timesteps)
@@ -230,7 +247,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
                      round(validate_s, 3)]
                     + [round(a[k], 4) for k in EVAL_FIELDS[6:]] + [round(v, 4) for v in cells])
             meta["validation"] = {"score": score, "summary": a, "seed": seed,
-                                  "episodes": len(eps) + len(gen)}
+                                  "episodes": len(eps) + len(gen) + sum(map(len, windy))}
             if best_score is None or score >= best_score:
                 best_score = score
                 model.save(str(best))

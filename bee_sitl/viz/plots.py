@@ -155,3 +155,18 @@ def wind_figure(speeds: Sequence[float], rates: dict[str, Sequence[float]],
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig
+
+
+def weight_maps_figure(maps: dict[str, np.ndarray], magnitude: np.ndarray) -> plt.Figure:
+    """Image-plane maps side by side (each normalised to its own maximum), the mean flow
+    magnitude first: what drives each policy, over the same frames."""
+    panels = {"mean flow magnitude (|flow|/f)": magnitude, **maps}
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 2.8))
+    for ax, (title, m) in zip(np.atleast_1d(axes), panels.items(), strict=True):
+        top = float(np.max(m)) or 1.0
+        ax.imshow(m / top, cmap="magma", vmin=0.0, vmax=1.0)
+        ax.set_title(title, fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    return fig

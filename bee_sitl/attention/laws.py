@@ -1,0 +1,48 @@
+"""A flow law's attention: its analytic weights applied to the frames, where the agents get SHAP.
+
+A law is a few lines of flow arithmetic, so what drives its command needs no estimate: the
+gradient of its drive (``CentringLaw.drive``: the change of target velocity a frame asks
+for, before limits) with respect to each pixel is the law's weight there, and gradient × input
+is the share of the command each pixel makes (exact for the law's linear parts, the
+first-order share for its ratios). The result has the keys of an agent's SHAP job, so
+``bee-sitl analyse`` maps, measures and draws laws and agents alike; a law has no SHAP
+background, so its expected value is 0 and additivity does not apply (0).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from bee_sitl.attention.engine import attention_map
+
+
+def weights(law: Any, frames: np.ndarray) -> np.ndarray:
+    """∂drive/∂obs, (N, 2, C, H, W): each frame's weight on every pixel and channel."""
+    import torch
+
+    x = torch.as_tensor(np.ascontiguousarray(frames, np.float32)).requires_grad_(True)
+    drive = law.drive(x)
+    out = []
+    for o in range(drive.shape[1]):  # a frame's drive depends on that frame only
+        (g,) = torch.autograd.grad(drive[:, o].sum(), x, retain_graph=o + 1 < drive.shape[1])
+        out.append(g.numpy())
+    return np.stack(out, axis=1)
+
+
+def law_job(spec: str, frames: np.ndarray, sigma: float) -> dict[str, Any]:
+    """What ``attention.agents`` keeps of an agent's explanation, for a law."""
+    import torch
+
+    from bee_sitl.laws import law_meta, load_law
+
+    law = load_law(spec, law_meta(spec)["env"]["camera"])
+    sv = weights(law, frames) * frames[:, None]  # gradient x input
+    mass = np.abs(sv).sum(axis=(0, 3, 4), dtype=np.float64)  # (outputs, channels)
+    with torch.no_grad():
+        outputs = law.drive(torch.as_tensor(frames)).numpy()
+    return {"map": attention_map(sv, sigma), "expected_value": np.zeros(2, np.float32),
+            "outputs": outputs, "additivity_error": 0.0,
+            "channel_share": mass.sum(0) / max(mass.sum(), 1e-30),
+            "output_share": mass.sum(1) / max(mass.sum(), 1e-30)}
