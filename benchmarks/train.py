@@ -126,8 +126,7 @@ def main() -> None:
     for name, r in RECIPES.items():
         n = max(args.epochs, r.validate_every)
         b = epoch_breakdown(name, n)
-        validated = sum(1 for e in range(1, r.epochs + 1)  # in the whole recipe, not this run
-                        if (e % r.validate_every == 0 and e >= r.validate_from) or e == r.epochs)
+        validated = sum(map(r.validates, range(1, r.epochs + 1)))  # the recipe's, not this run's
         per_val = b["validation"] * validated / r.epochs
         per = b["rollout"] + b["update"] + per_val
         ran = b["rollout"] + b["update"] + b["validation"] * b["validations_per_epoch"]

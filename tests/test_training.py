@@ -121,6 +121,10 @@ def test_recipes() -> None:
     assert paper.ppo == PAPER_PPO and paper.n_envs == 1 and paper.steps_per_epoch == 1024
     assert paper.epochs == 100 and not paper.anneal_lr and paper.wind is None
     assert paper.pool == 0 and paper.validate_every == 1
+    assert [e for e in range(1, 101) if paper.validates(e)] == list(range(1, 101))
+    assert [e for e in range(1, robust.epochs + 1) if robust.validates(e)] == \
+        list(range(robust.validate_from, robust.epochs + 1, robust.validate_every))
+    assert TrainConfig(recipe="robust", epochs=85).plan().validates(85)  # the last, always
     assert robust.n_envs > 1 and robust.anneal_lr and robust.pool and robust.wind
     assert robust.steps_per_epoch % robust.n_envs == 0
     assert TrainConfig().folder == Path("runs/paper")

@@ -63,6 +63,12 @@ class Recipe:
     validate_from: int = 0  # no validation before this epoch (the last one always validates)
     frame_stack: int = 1  # camera frames in the observation, newest first
 
+    def validates(self, epoch: int) -> bool:
+        """Whether training validates after this epoch (1-based): every ``validate_every``th
+        from ``validate_from`` on, and always the last."""
+        return (epoch % self.validate_every == 0 and epoch >= self.validate_from) \
+            or epoch == self.epochs
+
 
 RECIPES: dict[str, Recipe] = {
     "paper": Recipe(name="paper", ppo=dict(PAPER_PPO), n_envs=1, steps_per_epoch=1024,

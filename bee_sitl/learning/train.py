@@ -211,7 +211,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
                 "train": identity, "recipe": r.name, "timesteps": model.num_timesteps,
                 "command": command, "wall_s": round(spent + t1 - start, 2)}
         validated = None  # the validation success rate, on the epochs that have one
-        if (epoch % r.validate_every == 0 and epoch >= r.validate_from) or epoch == r.epochs:
+        if r.validates(epoch):
             act = policy_actor(model)
             seed = VALIDATION_SEED + agent
             eps = runner.run(act, names, r.validation_episodes, seed=seed, spawn="train")
