@@ -27,11 +27,11 @@ import numpy as np
 def fly(n_frames: int, seed: int = 0, which: str = "paper") -> tuple[np.ndarray, np.ndarray]:
     """(N, C, H, W) observations and (N, 4) poses (x, y, z, yaw) of agent 0's flights."""
     from bee_sitl.env import BeeTunnelEnv
+    from bee_sitl.learning.actors import model_actor
     from bee_sitl.learning.checkpoint import env_kwargs, load_policy, shipped_agents
-    from bee_sitl.learning.evaluate import policy_actor
 
     model, meta = load_policy(shipped_agents(which)[0])
-    act = policy_actor(model)
+    act = model_actor(model)
     env = BeeTunnelEnv(tunnels="basic", spawn="test", **env_kwargs(meta))  # its own airframe
     obs_list, poses = [], []
     episode = 0

@@ -27,11 +27,12 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 
 def evaluation_seconds() -> tuple[float, float, int]:
+    from bee_sitl.learning.actors import model_actor
     from bee_sitl.learning.checkpoint import default_policy, env_kwargs, load_policy
-    from bee_sitl.learning.evaluate import EpisodeRunner, policy_actor
+    from bee_sitl.learning.evaluate import EpisodeRunner
 
     model, meta = load_policy(default_policy())
-    act, names = policy_actor(model), meta["env"]["tunnels"]
+    act, names = model_actor(model), meta["env"]["tunnels"]
     t0 = time.perf_counter()
     runner = EpisodeRunner(env_kwargs(meta))
     eps = runner.run(act, names, 4)

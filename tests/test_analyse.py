@@ -11,15 +11,15 @@ import pytest
 from bee_sitl.cli import main
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.frames import FlowFrame, encode_json
+from bee_sitl.learning.actors import model_actor
 from bee_sitl.learning.checkpoint import load_model, shipped_agents
-from bee_sitl.learning.evaluate import policy_actor
 from bee_sitl.recording.writer import Recorder
 
 
 def record_flight(path: Path, steps: int, size: tuple[int, int] = (80, 60)) -> Path:
     """A recording as the sim + fly would write it, of an in-process flight of agent 0."""
 
-    agent = policy_actor(load_model(shipped_agents()[0]))
+    agent = model_actor(load_model(shipped_agents()[0]))
 
     def act(o: np.ndarray) -> np.ndarray:  # the agents only see 80x60; elsewhere hover
         return agent(o) if o.shape[-2:] == (60, 80) else np.zeros((len(o), 2), np.float32)

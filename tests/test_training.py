@@ -226,12 +226,13 @@ def test_sigterm_stops_the_workers_too(tmp_path: Path) -> None:
 
 
 def test_parallel_evaluation_runs_the_same_episodes() -> None:
+    from bee_sitl.learning.actors import model_actor
     from bee_sitl.learning.checkpoint import default_policy, env_kwargs, load_policy
-    from bee_sitl.learning.evaluate import policy_actor, run_episodes, run_parallel
+    from bee_sitl.learning.evaluate import run_episodes, run_parallel
 
     model, meta = load_policy(default_policy())
     kw = {**env_kwargs(meta), "wind": {"east": 0.5}}
-    one = run_episodes(policy_actor(model), ["basic", "narrow"], 3, seed=5, env_kwargs=kw,
+    one = run_episodes(model_actor(model), ["basic", "narrow"], 3, seed=5, env_kwargs=kw,
                        batch=2)
     shards: list[int] = []
     two = run_parallel(str(default_policy()), ["basic", "narrow"], 3, seed=5, env_kwargs=kw,

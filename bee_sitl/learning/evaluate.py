@@ -21,7 +21,7 @@ import tunnels
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.jsonfile import write_json
-from bee_sitl.learning.actors import Actor, load_actor, model_actor
+from bee_sitl.learning.actors import Actor, load_actor
 from bee_sitl.learning.checkpoint import env_kwargs as checkpoint_env
 from bee_sitl.learning.memory import keep_freed_memory
 from bee_sitl.scene import min_clearance
@@ -215,11 +215,6 @@ def summarise(episodes: Sequence[Episode]) -> dict[str, dict[str, float]]:
             "min_clearance": float(np.min([e.min_clearance for e in eps])),
         }
     return out
-
-
-def policy_actor(model: Any) -> Actor:
-    """Deterministic batched actions of an SB3 model (``task.deterministic_action``)."""
-    return model_actor(model)
 
 
 def table(summary: dict[str, dict[str, float]]) -> str:

@@ -155,8 +155,9 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from bee_sitl.env import BeeTunnelEnv
+    from bee_sitl.learning.actors import model_actor
     from bee_sitl.learning.checkpoint import load_model, read_meta, write_meta
-    from bee_sitl.learning.evaluate import EpisodeRunner, policy_actor, summarise
+    from bee_sitl.learning.evaluate import EpisodeRunner, summarise
     from bee_sitl.learning.memory import KeptRolloutBuffer, keep_freed_memory
     from bee_sitl.learning.policy import policy_kwargs
 
@@ -212,7 +213,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
                 "command": command, "wall_s": round(spent + t1 - start, 2)}
         validated = None  # the validation success rate, on the epochs that have one
         if r.validates(epoch):
-            act = policy_actor(model)
+            act = model_actor(model)
             seed = VALIDATION_SEED + agent
             eps = runner.run(act, names, r.validation_episodes, seed=seed, spawn="train")
             gen = runner.run(act, [str(p) for p in val_pool], 1, seed=seed, spawn="train")
