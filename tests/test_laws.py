@@ -143,7 +143,7 @@ def test_law_weights_are_the_gradient_of_its_drive() -> None:
     law = load_law("bee-law:centring")
     p = law.params
     obs = field(law, 1.0, 1.0, rest=0.3).numpy()
-    w = weights(law, obs)  # (1, 2, C, H, W)
+    w, _ = weights(law, obs)  # (1, 2, C, H, W)
     # lateral drive k·v_max·(N_L − N_R)/(N_L + N_R), N the region's mean of m / sin θ (θ from
     # straight ahead, at rest): with N_L = N_R = N, a left pixel's derivative is
     # k·v_max / (2N) · 1 / (n_left · sin θ); a right one's, minus that

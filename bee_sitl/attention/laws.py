@@ -18,8 +18,9 @@ import numpy as np
 from bee_sitl.attention.engine import attention_map
 
 
-def weights(law: Any, frames: np.ndarray) -> np.ndarray:
-    """∂drive/∂obs, (N, 2, C, H, W): each frame's weight on every pixel and channel."""
+def weights(law: Any, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """∂drive/∂obs, (N, 2, C, H, W): each frame's weight on every pixel and channel; and the
+    drive itself, (N, 2), from the same forward pass."""
     import torch
 
     x = torch.as_tensor(np.ascontiguousarray(frames, np.float32)).requires_grad_(True)
@@ -28,20 +29,16 @@ def weights(law: Any, frames: np.ndarray) -> np.ndarray:
     for o in range(drive.shape[1]):  # a frame's drive depends on that frame only
         (g,) = torch.autograd.grad(drive[:, o].sum(), x, retain_graph=o + 1 < drive.shape[1])
         out.append(g.numpy())
-    return np.stack(out, axis=1)
+    return np.stack(out, axis=1), drive.detach().numpy()
 
 
 def law_job(spec: str, frames: np.ndarray, sigma: float) -> dict[str, Any]:
     """What ``attention.agents`` keeps of an agent's explanation, for a law."""
-    import torch
+    from bee_sitl.learning.actors import load_actor
 
-    from bee_sitl.laws import law_meta, load_law
-
-    law = load_law(spec, law_meta(spec)["env"]["camera"])
-    sv = weights(law, frames) * frames[:, None]  # gradient x input
+    grad, outputs = weights(load_actor(spec).net, frames)
+    sv = grad * frames[:, None]  # gradient x input
     mass = np.abs(sv).sum(axis=(0, 3, 4), dtype=np.float64)  # (outputs, channels)
-    with torch.no_grad():
-        outputs = law.drive(torch.as_tensor(frames)).numpy()
     return {"map": attention_map(sv, sigma), "expected_value": np.zeros(2, np.float32),
             "outputs": outputs, "additivity_error": 0.0,
             "channel_share": mass.sum(0) / max(mass.sum(), 1e-30),

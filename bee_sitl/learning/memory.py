@@ -67,15 +67,20 @@ class KeptRolloutBuffer(RolloutBuffer):
         self.pos, self.full = 0, False
 
     @staticmethod
-    def _flat_shape(arr: np.ndarray) -> tuple[int, ...]:
-        shape = arr.shape if arr.ndim >= 3 else (*arr.shape, 1)
+    def _padded(arr: np.ndarray) -> tuple[int, ...]:
+        """(n_steps, n_envs, ...) with a trailing 1 for per-step scalars, as SB3 flattens."""
+        return arr.shape if arr.ndim >= 3 else (*arr.shape, 1)
+
+    @classmethod
+    def _flat_shape(cls, arr: np.ndarray) -> tuple[int, ...]:
+        shape = cls._padded(arr)
         return (shape[0] * shape[1], *shape[2:])
 
     def get(self, batch_size: int | None = None) -> Generator[Any, None, None]:
         if not self.generator_ready:
             for name in _FLATTENED:
                 src, dst = self.__dict__[name], self._flat[name]  # returns is SB3's new array
-                shape = src.shape if src.ndim >= 3 else (*src.shape, 1)
+                shape = self._padded(src)
                 dst.reshape(shape[1], shape[0], *shape[2:])[:] = \
                     src.reshape(shape).swapaxes(0, 1)
                 self.__dict__[name] = dst
