@@ -157,6 +157,8 @@ class BeeTunnelEnv(gym.Env):
         self.outcome = None
         self.trajectory = [self.quad.state.position.copy()]
         self._frames.clear()
+        if self.camera.image:  # its own noise stream; geometric flow draws nothing here
+            self.scene.reset_camera(np.random.default_rng(int(self.np_random.integers(2**63))))
         self.scene.observe(self._frames.newest())
         return self._frames.array.copy(), self._info()
 

@@ -21,7 +21,11 @@ import numpy as np
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # the sim listens here; fly and record connect
 FLOW_MAGIC = b"BEEF"
 FLOW_VERSION = 1
-# magic, version, C, H, W, padding (uint16 + 2 bytes), seq, sim time s,
+# what made a frame's flow: the sim's exact flow, the sim's flow estimated from textured
+# pictures, a camera node's estimate from a real camera (bee-sitl flow-node)
+SOURCE_CODES = {"geometric": 0, "image": 1, "camera": 2}
+SOURCE_NAMES = {v: k for k, v in SOURCE_CODES.items()}
+# magic, version, C, H, W, flow source (uint16: SOURCE_CODES), 2 bytes padding, seq, sim time s,
 # position NED m (3), velocity NED m/s (3),
 # roll pitch yaw rad (3)
 FLOW_HEADER = struct.Struct("<4s5H2xQd3d3d3d")
@@ -51,11 +55,16 @@ class FlowFrame:
     velocity: np.ndarray
     euler: np.ndarray
     obs: np.ndarray  # (C, H, W) float32
+    source: int = 0  # SOURCE_CODES; v1 frames written before it existed carry 0 there
+
+    @property
+    def source_name(self) -> str:
+        return SOURCE_NAMES.get(self.source, f"unknown ({self.source})")
 
     def encode(self) -> tuple[bytes, bytes]:
         """(payload, attachment) for a Zenoh put."""
         c, h, w = self.obs.shape
-        att = FLOW_HEADER.pack(FLOW_MAGIC, FLOW_VERSION, c, h, w, 0, self.seq, self.t,
+        att = FLOW_HEADER.pack(FLOW_MAGIC, FLOW_VERSION, c, h, w, self.source, self.seq, self.t,
                                *self.position, *self.velocity, *self.euler)
         return np.ascontiguousarray(self.obs, dtype="<f4").tobytes(), att
 
@@ -72,7 +81,7 @@ class FlowFrame:
         if obs.size != c * h * w:
             raise ValueError(f"flow frame payload of {obs.size} floats; header says {c}x{h}x{w}")
         return cls(seq=v[6], t=v[7], position=np.array(v[8:11]), velocity=np.array(v[11:14]),
-                   euler=np.array(v[14:17]), obs=obs.reshape(c, h, w))
+                   euler=np.array(v[14:17]), obs=obs.reshape(c, h, w), source=v[5])
 
 
 def encode_json(message: dict[str, Any]) -> bytes:

@@ -32,13 +32,20 @@ class Scene:
         self.quad = Quadrotor(params)
         self.quad.set_wind(wind, np.random.default_rng(seed))
         task.check_period(self.quad.control_period)
-        self.camera = FlowCamera(camera or CameraConfig())
+        self.camera = FlowCamera(camera or CameraConfig(), period=task.dt, seed=seed)
 
     def render(self, obs_out: np.ndarray | None = None) -> Frame:
         """The camera's frame from the vehicle's pose and true velocity now."""
         s = self.quad.state
         return self.camera.render(self.tunnel, s.position, s.R_world_from_body, s.velocity,
                                   s.body_rates, obs_out=obs_out)
+
+    def reset_camera(self, noise: np.random.Generator | None = None) -> None:
+        """A new episode for the camera: with image flow, its previous picture from the pose one
+        period ago (``noise``: the sensor noise's generator from here on)."""
+        s = self.quad.state
+        self.camera.reset(self.tunnel, s.position, s.R_world_from_body, s.velocity,
+                          s.body_rates, noise)
 
     def observe(self, obs_out: np.ndarray) -> None:
         """Only the camera's observation now, into ``obs_out`` (the env's every step)."""

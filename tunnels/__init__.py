@@ -12,7 +12,17 @@ from .collision import clearance_map, collides, nearest
 from .fields import MAX_BAFFLE_VERTICES, MAX_BAFFLES, MAX_COLUMNS, MAX_FILE_BYTES, MAX_WALL_POINTS
 from .generator import dumps, generate, passable, save
 from .loader import TUNNEL_DIR, available, from_dict, load, resolve
-from .model import FLOOR, SKY, Column, Primitives, SpawnRegion, Tunnel, TunnelError, hit_name
+from .model import (
+    FLOOR,
+    SKY,
+    Column,
+    Primitives,
+    SpawnRegion,
+    Texture,
+    Tunnel,
+    TunnelError,
+    hit_name,
+)
 from .pools import BENCHMARK_DIR, benchmark
 from .raycast import cast
 from .spec import parse_spec
@@ -31,6 +41,7 @@ __all__ = [
     "Column",
     "Primitives",
     "SpawnRegion",
+    "Texture",
     "Tunnel",
     "TunnelError",
     "available",

@@ -6,6 +6,7 @@ region to beyond the goal line, checked by a flood fill over a 5 cm grid of exac
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +15,7 @@ from scipy import ndimage
 
 from .collision import clearance_map
 from .loader import from_dict
-from .model import Tunnel, TunnelError
+from .model import Texture, Tunnel, TunnelError
 
 
 def _draw(rng: np.random.Generator, value: float | tuple[float, float]) -> float:
@@ -158,6 +159,11 @@ starboard = {pts(tunnel.starboard)}
         g += f"\n[[baffles]]\nvertices = {pts(b)}\n"
     for which, r in tunnel.spawn.items():
         g += f"\n[spawn.{which}]\nx = [{n(r.x[0])}, {n(r.x[1])}]\ny = [{n(r.y[0])}, {n(r.y[1])}]\n"
+    changed = {k: v for k, v in asdict(tunnel.texture).items()
+               if v != getattr(Texture(), k)}  # only what differs from the defaults
+    if changed:
+        g += "\n[texture]\n" + "".join(
+            f"{k} = {v if isinstance(v, int) else n(v)}\n" for k, v in changed.items())
     return g
 
 

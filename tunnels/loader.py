@@ -25,11 +25,12 @@ from .fields import (
     Fields,
     one_line,
 )
-from .model import Column, SpawnRegion, Tunnel, TunnelError
+from .model import Column, SpawnRegion, Texture, Tunnel, TunnelError
 
 TUNNEL_DIR = Path(__file__).resolve().parent
 
-_TOP = {"name", "index", "description", "geometry", "walls", "columns", "baffles", "spawn"}
+_TOP = {"name", "index", "description", "geometry", "walls", "columns", "baffles", "spawn",
+        "texture"}
 _REQUIRED_TOP = ("name", "geometry", "walls", "spawn")
 _GEOMETRY = {"wall_height", "flight_height", "goal_x", "bounds_x"}
 _WALLS = {"port", "starboard"}
@@ -38,6 +39,9 @@ _REQUIRED_COLUMN = ("x", "y", "dx", "dy")
 _BAFFLE = {"vertices"}
 _SPAWN = {"train", "test"}
 _REGION = {"x", "y"}
+# [texture] field: (least, most, integer?); see tunnels.model.Texture for what each does
+_TEXTURE = {"seed": (0, 2**31 - 1, True), "contrast": (0.0, 1.0, False),
+            "scale": (0.01, 10.0, False), "octaves": (1, 8, True), "albedo": (0.05, 0.95, False)}
 
 
 def _shipped() -> list[tuple[int | None, str]]:
@@ -175,7 +179,27 @@ def from_dict(data: dict[str, Any], source: Path | str | None = None) -> Tunnel:
         bounds_x=bounds, port=port, starboard=stbd, columns=tuple(columns),
         baffles=tuple(baffles), spawn=spawn,
         source=Path(source) if isinstance(source, Path | str) else None,
+        texture=_texture(v, data),
     )
+
+
+def _texture(v: Fields, data: dict) -> Texture:
+    """The optional [texture] table; every field has Texture's default."""
+    if "texture" not in data:
+        return Texture()
+    table = v.table(data, "texture")
+    v.keys(table, set(_TEXTURE), "texture", ())
+    values: dict[str, Any] = {}
+    for name, value in table.items():
+        lo, hi, integer = _TEXTURE[name]
+        where = f"texture.{name}"
+        if integer and (isinstance(value, bool) or not isinstance(value, int)):
+            v.fail(where, f"must be an integer {lo} .. {hi}, got {value!r}")
+        x = v.value(value, where) if not integer else value
+        if not lo <= x <= hi:
+            v.fail(where, f"{x:g} is outside [{lo:g}, {hi:g}]")
+        values[name] = x
+    return Texture(**values)
 
 
 def _columns(v: Fields, data: dict, port: np.ndarray, stbd: np.ndarray,

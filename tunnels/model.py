@@ -45,6 +45,24 @@ class SpawnRegion:
 
 
 @dataclass(frozen=True)
+class Texture:
+    """How the tunnel's surfaces look to a camera that takes pictures (``[texture]``).
+
+    A seeded, periodic multi-octave value noise painted in each surface's own coordinates
+    (along and up a wall, around and up a column, x and y on the floor), so a picture moves
+    with the world exactly as the geometry does. ``scale`` is the largest feature (m), each of
+    ``octaves`` halves it at half the amplitude; ``contrast`` is the albedo's spread around
+    ``albedo`` (0: blank surfaces, no flow to see). The sky is never textured.
+    """
+
+    seed: int = 0
+    contrast: float = 0.5
+    scale: float = 0.4
+    octaves: int = 4
+    albedo: float = 0.5
+
+
+@dataclass(frozen=True)
 class Primitives:
     """Flat arrays the compiled kernels read.
 
@@ -77,6 +95,7 @@ class Tunnel:
     baffles: tuple[np.ndarray, ...]  # each (k, 3+) polygon vertices (x, y), closed implicitly
     spawn: dict[str, SpawnRegion]
     source: Path | None = None
+    texture: Texture = field(default_factory=Texture)
     primitives: Primitives = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import argparse
 
-from bee_sitl.camera import CameraConfig
+from bee_sitl.camera import SOURCES, CameraConfig, EstimatorConfig
+from bee_sitl.camera.config import METHODS
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -22,15 +23,23 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def add_camera_options(parser: argparse.ArgumentParser) -> None:
-    """--size and --log-magnitude, with CameraConfig's defaults."""
+    """--size, --log-magnitude, --flow-source, --flow-estimator, with CameraConfig's defaults."""
     d = CameraConfig()
     parser.add_argument("--size", default=f"{d.width}x{d.height}",
                         help=f"camera WIDTHxHEIGHT in pixels (default: {d.width}x{d.height})")
     parser.add_argument("--log-magnitude", action="store_true",
                         help="channel 0 as log(1+|flow|/f)")
+    parser.add_argument("--flow-source", default=d.source, choices=SOURCES,
+                        help="flow from the geometry (exact) or estimated from textured "
+                        f"pictures (default: {d.source})")
+    parser.add_argument("--flow-estimator", default=d.estimator.method, choices=METHODS,
+                        help=f"with --flow-source image: OpenCV's estimator "
+                        f"(default: {d.estimator.method})")
 
 
 def camera_from_args(args: argparse.Namespace) -> CameraConfig:
-    """The CameraConfig that --size and --log-magnitude describe (other fields: defaults)."""
+    """The CameraConfig the camera options describe (other fields: defaults)."""
     w, h = parse_size(args.size)
-    return CameraConfig(width=w, height=h, log_magnitude=args.log_magnitude)
+    return CameraConfig(width=w, height=h, log_magnitude=args.log_magnitude,
+                        source=args.flow_source,
+                        estimator=EstimatorConfig(method=args.flow_estimator))

@@ -14,15 +14,16 @@ from typing import Any
 
 import numpy as np
 
-from bee_sitl.frames import FlowFrame, encode_json, key, open_session, zenoh_config
+from bee_sitl.frames import SOURCE_CODES, FlowFrame, encode_json, key, open_session, zenoh_config
 
 
 class FramePublisher:
     """Publishes ``bee/<vehicle>/flow`` and ``bee/<vehicle>/state``, numbering the frames."""
 
     def __init__(self, vehicle: str, listen: Sequence[str],
-                 config_file: str | None = None) -> None:
-        """``config_file``: ``--zenoh-config``, Zenoh's own file (TLS, users, access control)."""
+                 config_file: str | None = None, source: str = "geometric") -> None:
+        """``config_file``: ``--zenoh-config``, Zenoh's own file (TLS, users, access control).
+        ``source``: what made the flow (``frames.SOURCE_CODES``), said in every frame."""
         import zenoh
 
         self.session = open_session(zenoh_config(listen=list(listen), config_file=config_file))
@@ -31,6 +32,7 @@ class FramePublisher:
         self._flow = self.session.declare_publisher(key(vehicle, "flow"), **reliable)
         self._state = self.session.declare_publisher(key(vehicle, "state"), **reliable)
         self.seq = -1
+        self.source = SOURCE_CODES[source]
         self.frame: tuple[bytes, bytes] | None = None  # the last frame, as sent
         self.published_at = 0.0  # wall time of the last frame (latency measurements)
 
@@ -38,7 +40,8 @@ class FramePublisher:
                 obs: np.ndarray, state: dict[str, Any]) -> None:
         """The next frame and the state beside it (``state`` adds its fields to the pose)."""
         self.seq += 1
-        self.frame = FlowFrame(self.seq, t, position, velocity, euler, obs).encode()
+        self.frame = FlowFrame(self.seq, t, position, velocity, euler, obs,
+                               self.source).encode()
         self._flow.put(self.frame[0], attachment=self.frame[1])
         self.published_at = time.monotonic()
         self._state.put(encode_json({

@@ -53,7 +53,9 @@ class Sim:
         air = opt.start == "air"
         self.autopilot.reset(position=p if air else (p[0], p[1], 0.0), velocity=(0.0, 0.0, 0.0),
                              yaw=0.0, on_ground=not air)
-        self.out = FramePublisher(opt.vehicle, opt.listen, opt.zenoh_config)
+        self.scene.reset_camera()  # image flow: the first frame has a picture before it
+        self.out = FramePublisher(opt.vehicle, opt.listen, opt.zenoh_config,
+                                  source=opt.camera.source)
         self.lockstep = Lockstep(self.autopilot, resend=self.out.resend)
         self.crashed: str | None = None
         self.min_clearance = math.inf

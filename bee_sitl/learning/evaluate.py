@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 import tunnels
+from bee_sitl.camera import SOURCES, CameraConfig
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.jsonfile import write_json
@@ -255,6 +256,9 @@ class EvalConfig:
     spawn: str = field(default="test", metadata=option("spawn regions",
                                                        choices=("test", "train")))
     seed: int = field(default=0, metadata=option("seeds the episodes"))
+    flow_source: str | None = field(default=None, metadata=option(
+        "fly on this flow instead of the one it was trained on: geometric (exact) or image "
+        "(estimated from textured pictures)", choices=SOURCES))
     out: str | None = field(default=None, metadata=option(
         "folder for eval.json, trajectories.npz and figures"))
     jobs: int | None = field(default=None, metadata=option(
@@ -279,6 +283,8 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     episodes = cfg.episodes or (2 if cfg.generated else 32)
     wind = Wind.from_options(cfg.wind, cfg.gust)
     kwargs = {**checkpoint_env(meta), "wind": wind}
+    if cfg.flow_source:  # the same camera, its flow from elsewhere
+        kwargs["camera"] = _camera(kwargs).with_source(cfg.flow_source)
     jobs = cfg.jobs or min(os.cpu_count() or 1, math.ceil(episodes * len(names) / BATCH))
     with bar(episodes * len(names), "eval", "ep", leave=False) as b:
         if jobs > 1:
@@ -294,6 +300,7 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     else:
         summary, extra = summarise(eps), {}
     result = {"policy": str(policy), "spawn": spawn, "seed": seed, "episodes_per_tunnel": episodes,
+              "flow_source": _camera(kwargs).source,
               "wind": (wind or Wind()).to_dict(), "summary": summary, **extra}
     if cfg.out:
         write_eval(Path(cfg.out), result, eps)
@@ -319,3 +326,9 @@ def write_eval(out: Path, result: dict[str, Any], eps: list[Episode]) -> None:
             tunnel, [(e.trajectory, e.outcome) for e in mine],
             f"{tunnel.name}: {len(mine)} test episodes, {100 * s['success_rate']:.0f}% success")
         plots.save(fig, out / f"trajectories_{tunnel.name}.png")
+
+
+def _camera(env_kwargs: dict[str, Any]) -> CameraConfig:
+    """The camera of a checkpoint's env options (a dict as stored, or a config)."""
+    cam = env_kwargs["camera"]
+    return cam if isinstance(cam, CameraConfig) else CameraConfig(**cam)
