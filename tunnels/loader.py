@@ -41,7 +41,8 @@ _SPAWN = {"train", "test"}
 _REGION = {"x", "y"}
 # [texture] field: (least, most, integer?); see tunnels.model.Texture for what each does
 _TEXTURE = {"seed": (0, 2**31 - 1, True), "contrast": (0.0, 1.0, False),
-            "scale": (0.01, 10.0, False), "octaves": (1, 8, True), "albedo": (0.05, 0.95, False)}
+            "scale": (0.01, 10.0, False), "octaves": (1, 8, True), "persistence": (0.1, 1.0, False),
+            "albedo": (0.05, 0.95, False)}
 
 
 def _shipped() -> list[tuple[int | None, str]]:

@@ -50,15 +50,18 @@ class Texture:
 
     A seeded, periodic multi-octave value noise painted in each surface's own coordinates
     (along and up a wall, around and up a column, x and y on the floor), so a picture moves
-    with the world exactly as the geometry does. ``scale`` is the largest feature (m), each of
-    ``octaves`` halves it at half the amplitude; ``contrast`` is the albedo's spread around
-    ``albedo`` (0: blank surfaces, no flow to see). The sky is never textured.
+    with the world exactly as the geometry does. ``scale`` is the largest feature (m); each
+    of ``octaves`` halves it, at ``persistence`` × the amplitude of the one before (near 1:
+    rough at every scale, so a wall close to the camera still has contrast from pixel to
+    pixel); ``contrast`` is the albedo's spread around ``albedo`` (0: blank surfaces, no flow
+    to see). The sky is never textured.
     """
 
     seed: int = 0
     contrast: float = 0.5
     scale: float = 0.4
-    octaves: int = 4
+    octaves: int = 6
+    persistence: float = 0.75
     albedo: float = 0.5
 
 

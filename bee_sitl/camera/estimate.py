@@ -9,8 +9,9 @@ the geometric flow of the same instant is), over the period between them, in px/
 - **derotation**: the rotational flow of the body rates (the gyro's, averaged over the
   period) is subtracted, leaving the translational flow the paper's agents see (W = 0);
 - **textureless pixels** (the sky, a blank wall): where the newer picture's local contrast
-  (std over 5×5 px) is below ``estimator.min_texture`` grey levels nothing can be measured,
-  and the flow is set to 0: the value the geometric camera gives the sky.
+  (std over 5×5 camera pixels, of all the picture's pixels in them whatever the scale) is
+  below ``estimator.min_texture`` grey levels nothing can be measured, and the flow is set
+  to 0: the value the geometric camera gives the sky.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from .config import CameraConfig
 from .geometric import R_BODY_FROM_CAM, Pinhole, rotational_flow
 
 _PRESETS = {"ultrafast": 0, "fast": 1, "medium": 2}  # cv2.DISOPTICAL_FLOW_PRESET_*
-TEXTURE_WINDOW = 5  # px: the local-contrast window of the textureless rule
+TEXTURE_WINDOW = 5  # camera px: the local-contrast window of the textureless rule
 
 
 class FlowEstimator:
@@ -74,9 +75,11 @@ class FlowEstimator:
         H, W = self.pinhole.shape
         s = self.scale
         img = picture.astype(np.float32)
+        sq = img * img
+        if s > 1:  # the window is the camera's pixels: a picture's s×s blocks' moments
+            img = img.reshape(H, s, W, s).mean(axis=(1, 3))
+            sq = sq.reshape(H, s, W, s).mean(axis=(1, 3))
         k = (TEXTURE_WINDOW, TEXTURE_WINDOW)
         mean = cv2.blur(img, k, borderType=cv2.BORDER_REFLECT)
-        var = cv2.blur(img * img, k, borderType=cv2.BORDER_REFLECT) - mean * mean
-        if s > 1:
-            var = var.reshape(H, s, W, s).mean(axis=(1, 3))
+        var = cv2.blur(sq, k, borderType=cv2.BORDER_REFLECT) - mean * mean
         return (var < self.config.estimator.min_texture ** 2).ravel()

@@ -69,8 +69,9 @@ _NO_NOISE = np.zeros(1, dtype=np.float32)
 @lru_cache(maxsize=1)
 def noise_bank() -> np.ndarray:
     """A fixed bank of N(0, 1) deviates (seeded): a picture's noise is a window of it starting
-    at a seeded random place, 5× cheaper than drawing every pixel's afresh, and a million
-    deviates long, so no two pictures of an episode share their noise."""
+    at a seeded random place, 5× cheaper than drawing every pixel's afresh, and two million
+    deviates long, so pictures of an episode rarely share their noise (a window running past
+    the end wraps round to the start)."""
     return np.random.default_rng(0x5E45).standard_normal(2 * NOISE_BANK).astype(np.float32)
 
 
@@ -80,7 +81,8 @@ def _sensor(radiance, ss, w, gain, bank, start, shot, read, out):
     n = out.shape[0]
     wide = w * ss
     inv = 1.0 / (ss * ss)
-    noisy = bank.shape[0] > 1
+    nbank = bank.shape[0]
+    noisy = nbank > 1
     r2 = read * read
     for k in range(n):
         y = k // w
@@ -91,7 +93,10 @@ def _sensor(radiance, ss, w, gain, bank, start, shot, read, out):
             for i in range(ss):
                 acc += radiance[row + i]
         level = acc * inv * gain[k]
-        if noisy:
-            level += bank[start + k] * math.sqrt(shot * level + r2)
+        if noisy:  # the window wraps: a picture may have more pixels than the bank left
+            i = start + k
+            if i >= nbank:
+                i %= nbank
+            level += bank[i] * math.sqrt(shot * level + r2)
         level = math.floor(level + 0.5)
         out[k] = 0 if level < 0.0 else (255 if level > 255.0 else int(level))

@@ -18,7 +18,7 @@ import numpy as np
 
 from tunnels import FLOOR, SKY, Texture
 
-TEXELS = 512  # a side of the finest level; 4 texels to the finest noise feature
+TEXELS = 1024  # a side of the finest level; 2 texels to the finest noise feature
 AMBIENT = 0.35  # share of the light every surface gets whatever its orientation
 LIGHT = np.array([0.35, -0.45, -0.82]) / np.linalg.norm([0.35, -0.45, -0.82])  # NED, from above
 
@@ -29,13 +29,14 @@ class TextureMap:
     def __init__(self, texture: Texture) -> None:
         self.texture = texture
         finest = texture.scale / 2.0 ** (texture.octaves - 1)
-        self.texel = finest / 4.0  # m
+        self.texel = finest / 2.0  # m
         self.period = TEXELS * self.texel
         rng = np.random.default_rng([texture.seed, 0x7E7])
         noise = np.zeros((TEXELS, TEXELS))
         for o in range(texture.octaves):
-            cells = max(1, TEXELS // (4 << (texture.octaves - 1 - o)))
-            noise += 0.5 ** o * _value_noise(rng.uniform(-1.0, 1.0, (cells, cells)), TEXELS)
+            cells = max(1, TEXELS // (2 << (texture.octaves - 1 - o)))
+            lattice = rng.uniform(-1.0, 1.0, (cells, cells))
+            noise += texture.persistence ** o * _value_noise(lattice, TEXELS)
         noise = (noise - noise.mean()) / max(noise.std(), 1e-12)
         level = np.clip(texture.albedo + 0.5 * texture.contrast * noise, 0.02, 1.0)
         levels = [level.astype(np.float32)]
@@ -142,8 +143,10 @@ def shade(ox, oy, oz, dxs, dys, dzs, rng, hit, segments, ellipses, ell_top, flat
         t += period * (b - math.floor(b))
         cos_i = abs(dxs[k] * nx + dys[k] * ny + dzs[k] * nz)
         # the mip level: log2 of texels a pixel covers, piecewise linear between powers of
-        # two (frexp: exact at them, continuous, no libm call)
-        m, e = math.frexp(max(r * pixel_angle * inv_texel / max(cos_i, 0.2), 1.0))
+        # two (frexp: exact at them, continuous, no libm call). A pixel seen obliquely covers
+        # r·α by r·α/cos i; the side of the same area, r·α/√cos i, blurs a wall seen at a
+        # grazing angle (every near side wall) far less than the long side would.
+        m, e = math.frexp(max(r * pixel_angle * inv_texel / math.sqrt(max(cos_i, 0.04)), 1.0))
         lam = e - 2.0 + 2.0 * m
         if lam > nlev - 1:
             lam = nlev - 1.0

@@ -78,6 +78,7 @@ class Command:
     config: str
     run: Callable[[Any], int | None]
     camera: bool = False  # --size/--log-magnitude fill the config's CameraConfig
+    flow_source: bool = True  # camera: --flow-source (False: the flow is always estimated)
     exclusive: tuple[str, ...] = ()  # options of which at most one may be given
 
     def config_class(self) -> type:
@@ -90,7 +91,7 @@ class Command:
         if self.exclusive:
             add_options(parser.add_mutually_exclusive_group(), cls, only=self.exclusive)
         if self.camera:
-            add_camera_options(parser)
+            add_camera_options(parser, flow_source=self.flow_source)
 
     def __call__(self, args: argparse.Namespace) -> int | None:
         extra = {"camera": camera_from_args(args)} if self.camera else {}
@@ -114,6 +115,10 @@ COMMANDS: dict[str, Command] = {
     "sitl": Command("one closed-loop flight: sim + fly as processes (scripts/sitl.py)",
                     "bee_sitl.flight.launch:LaunchConfig", _module_run("bee_sitl.flight.launch"),
                     exclusive=("lockstep", "speedup")),
+    "flow-node": Command("a real camera (or a video): estimated flow -> Zenoh flow frames",
+                         "bee_sitl.flight.config:FlowNodeConfig",
+                         _module_run("bee_sitl.flight.flow_node"), camera=True,
+                         flow_source=False, exclusive=("device", "video")),
     "record": Command("record Zenoh flow frames, state and commands to MCAP",
                       "bee_sitl.recording.writer:RecordConfig",
                       _module_run("bee_sitl.recording.writer")),

@@ -1,8 +1,10 @@
-"""The world process's options (``bee-sitl sim``), shared by its three world loops.
+"""The frame publishers' options: the world process (``bee-sitl sim``) and the camera node.
 
 Our simulated autopilot flying the airframe (``sim``), ArduPilot's SITL flying it through the
 JSON interface (``ardupilot``) and a real vehicle's telemetry placed in a virtual tunnel
-(``pose_from``) all read this one dataclass, so each option has one default.
+(``pose_from``) all read ``SimConfig``, so each option has one default; ``FlowNodeConfig`` is
+``bee-sitl flow-node``'s (a real camera's flow on the same Zenoh keys), beside it so the two
+publishers' shared options (``--vehicle``, ``--zenoh-listen``) stay alike.
 """
 
 from __future__ import annotations
@@ -11,8 +13,11 @@ import math
 from dataclasses import dataclass, field
 
 from bee_sitl.camera import CameraConfig
+from bee_sitl.camera.calibration import load_calibration
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option, parse_numbers
+from bee_sitl.flight.client import parse_mavlink_url
 from bee_sitl.frames import DEFAULT_ENDPOINT, ZENOH_CONFIG_OPTION, parse_vehicle
+from bee_sitl.task import Task
 from vehicle import DEFAULT_AIRFRAME, Wind
 from vehicle.autopilot import DEFAULT_HOME, DEFAULT_URL
 
@@ -82,3 +87,58 @@ class SimConfig:
     spawn_at: str | None = field(default=None, metadata=option(
         "with --pose-from: X,Y (m) in the tunnel where the vehicle's start goes (default: the "
         "--spawn region drawn with --seed)", metavar="X,Y"))
+
+
+def check_calibration(path: str) -> str:
+    """``--calibration``'s parser: the path, once the file has loaded (fail before work)."""
+    load_calibration(path)
+    return path
+
+
+@dataclass
+class FlowNodeConfig:
+    """``bee-sitl flow-node``: a real camera's flow frames; every default is the command's."""
+
+    device: int | None = field(default=None, metadata=option(
+        "a live camera, by its cv2.VideoCapture index (needs --calibration)", flag="--camera",
+        parse=int, minimum=0, metavar="INDEX"))
+    video: str | None = field(default=None, metadata=option(
+        "a video file or an image sequence (frames/%%04d.png) instead of a camera",
+        metavar="FILE"))
+    video_fps: float | None = field(default=None, metadata=option(
+        "with --video: its frame rate (default: the file's; an image sequence states none)",
+        parse=float, positive=True))
+    calibration: str | None = field(default=None, metadata=option(
+        "OpenCV calibration (YAML/JSON: camera_matrix, distortion_coefficients, image_width, "
+        "image_height); without it --video frames are taken as the policy's pinhole, resized",
+        parse=check_calibration, metavar="FILE"))
+    mavlink: str | None = field(default=None, metadata=option(
+        "the autopilot, for body rates (ATTITUDE) to derotate the flow and the frames' pose "
+        "(pymavlink connection string; default: none, no derotation)",
+        parse=parse_mavlink_url))
+    vehicle: str = field(default="1", metadata=option(
+        "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
+    listen: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
+        "Zenoh endpoint to listen on (repeatable)", flag="--zenoh-listen", repeat=True))
+    zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
+    camera: CameraConfig = field(default_factory=lambda: CameraConfig(source="image"))
+    fps: float = field(default=1.0 / Task().dt, metadata=option(
+        "at most this many frames a second of frame time (fly answers each frame with one "
+        "control period's action)", positive=True))
+    duration: float = field(default=math.inf, metadata=option(
+        "seconds of frame time, then exit (default: to the end of the video, or until "
+        "stopped)", positive=True))
+    frames: int | None = field(default=None, metadata=option(
+        "publish this many frames, then exit", parse=int, minimum=1))
+    realtime: bool = field(default=False, metadata=option(
+        "with --video: hand out its frames at its own rate, as a camera would (default: as "
+        "fast as they are estimated)"))
+    wait: float = field(default=0.0, metadata=option(
+        "wait up to this many seconds for a subscriber before the first frame (a replay "
+        "nobody hears is lost)", minimum=0.0))
+    link_timeout: float = field(default=30.0, metadata=option(
+        "with --mavlink: seconds to wait for the first body rates before giving up",
+        positive=True))
+    stats: str | None = field(default=None, metadata=option(
+        "write frame counts and latencies (JSON) here on exit", metavar="FILE"))
+    quiet: bool = field(default=False, metadata=option("no progress line"))

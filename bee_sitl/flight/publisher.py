@@ -49,6 +49,15 @@ class FramePublisher:
             "velocity": np.asarray(velocity).tolist(), "euler": np.asarray(euler).tolist(),
             **state}))
 
+    def skip(self) -> None:
+        """Use up the next sequence number for a frame that will never be sent (a camera node
+        withholding one), so every reader counts the gap instead of never knowing."""
+        self.seq += 1
+
+    def matched(self) -> bool:
+        """Whether anyone subscribes to the flow frames now: a replay waits for its reader."""
+        return bool(self._flow.matching_status.matching)
+
     def resend(self) -> None:
         """The last frame again, same sequence number (readers drop repeats)."""
         if self.frame is not None:

@@ -17,7 +17,8 @@ from bee_sitl import __version__
 from bee_sitl.camera import MAX_SIDE
 
 SHIPPED = "agents"  # package folder of the shipped agents: the paper recipe's, and
-AGENT_SETS = {"paper": SHIPPED, "robust": f"{SHIPPED}/robust"}  # the robust recipe's inside it
+AGENT_SETS = {"paper": SHIPPED, "robust": f"{SHIPPED}/robust",  # the robust recipe's inside it
+              "image": f"{SHIPPED}/image"}  # and the image recipe's (image flow)
 
 
 def meta_path(ckpt: str | Path) -> Path:

@@ -1,4 +1,4 @@
-"""The two training recipes: what `bee-sitl train --recipe paper|robust` sets.
+"""The training recipes: what `bee-sitl train --recipe paper|robust|image` sets.
 
 ``paper`` is the paper's setting exactly (PAPER.md): one env, PPO n_steps 1024, batch 64,
 10 epochs, constant learning rate, 100 epochs, the six paper tunnels in still air.
@@ -17,6 +17,15 @@ epoch from the 80th (the annealed rate's late epochs, where the best ones are), 
 generated tunnels of its own set and the training tunnels in a steady crosswind from either
 side, and an epoch is only as good as the worst of the three. README.md has what each of these
 choices did (runs 1-9).
+
+``image`` makes agents that fly on flow estimated from pictures (``CameraConfig(source=
+"image")``): agent i starts from the shipped robust agent i and goes on with the robust
+recipe's tunnels, wind and replay for 30 epochs, on image flow, at a third of the learning rate
+annealed to zero; validated (on image flow) every 5th epoch from the 10th. Starting from the
+geometric agents rather than from scratch keeps the cost at a tenth: an image-flow step costs
+about 6× a geometric one (the picture and OpenCV's estimate), and the skills (centring,
+passing columns) carry over; what changes is the input's noise (README "Flying on flow from
+pictures").
 """
 
 from __future__ import annotations
@@ -62,6 +71,8 @@ class Recipe:
     # validation_episodes per training tunnel in each
     validate_from: int = 0  # no validation before this epoch (the last one always validates)
     frame_stack: int = 1  # camera frames in the observation, newest first
+    start_from: str | None = None  # a shipped set (checkpoint.AGENT_SETS): agent i starts there
+    flow_source: str | None = None  # the camera's flow source it trains on (None: the CLI's)
 
     def validates(self, epoch: int) -> bool:
         """Whether training validates after this epoch (1-based): every ``validate_every``th
@@ -81,4 +92,13 @@ RECIPES: dict[str, Recipe] = {
         validation_pool=64,
         pool_options=dict(ROBUST_POOL_OPTIONS), validation_options=dict(BENCHMARK_OPTIONS),
         wind={"east": [-1.5, 1.5], "gust": [0.0, 0.6]}, validation_wind=(1.0, -1.0)),
+    "image": Recipe(
+        name="image",
+        ppo={**PAPER_PPO, "batch_size": 256, "n_epochs": 4, "learning_rate": 1e-4},
+        n_envs=8, steps_per_epoch=2048, epochs=30, anneal_lr=True, validate_every=5,
+        validate_from=10, validation_episodes=4, pool=512, pool_share=0.6, pool_replay=0.5,
+        validation_pool=64,
+        pool_options=dict(ROBUST_POOL_OPTIONS), validation_options=dict(BENCHMARK_OPTIONS),
+        wind={"east": [-1.5, 1.5], "gust": [0.0, 0.6]}, validation_wind=(1.0, -1.0),
+        start_from="robust", flow_source="image"),
 }

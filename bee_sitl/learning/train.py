@@ -98,7 +98,9 @@ class TrainConfig:
 
     def env_kwargs(self) -> dict[str, Any]:
         """BeeTunnelEnv options beyond the tunnels and spawn: what fixes the observation."""
-        return {"camera": asdict(self.camera), "frame_stack": self.plan().frame_stack,
+        r = self.plan()
+        camera = self.camera.with_source(r.flow_source) if r.flow_source else self.camera
+        return {"camera": asdict(camera), "frame_stack": r.frame_stack,
                 "airframe": self.airframe}
 
     def pools(self, jobs: int = 1) -> tuple[list[Path], list[Path]]:
@@ -156,7 +158,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
 
     from bee_sitl.env import BeeTunnelEnv
     from bee_sitl.learning.actors import model_actor
-    from bee_sitl.learning.checkpoint import load_model, read_meta, write_meta
+    from bee_sitl.learning.checkpoint import load_model, read_meta, shipped_agents, write_meta
     from bee_sitl.learning.evaluate import EpisodeRunner, summarise
     from bee_sitl.learning.memory import KeptRolloutBuffer, keep_freed_memory
     from bee_sitl.learning.policy import policy_kwargs
@@ -180,6 +182,10 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
         epoch, spent = int(done["epoch"]), float(done.get("wall_s", 0.0))
         best_score = read_meta(best)["validation"]["score"] if best.is_file() else None
         model = load_model(last, env=env)
+    elif r.start_from:  # go on from a shipped agent, with this recipe's settings
+        start = shipped_agents(r.start_from)
+        model = load_model(start[agent % len(start)], env=env, n_steps=r.steps_per_epoch //
+                           r.n_envs, seed=cfg.agent_seed(agent), verbose=0, **r.ppo)
     else:
         model = PPO("MlpPolicy", env, n_steps=r.steps_per_epoch // r.n_envs,
                     policy_kwargs=policy_kwargs(), seed=cfg.agent_seed(agent), device="cpu",
