@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # the sim listens here; fly and record connect
+DEFAULT_VEHICLE = "1"  # --vehicle of every command: bee/1/...
 FLOW_MAGIC = b"BEEF"
 FLOW_VERSION = 1
 # what made a frame's flow: the sim's exact flow, the sim's flow estimated from textured
@@ -45,6 +46,11 @@ def parse_vehicle(text: str) -> str:
         raise ValueError(f"--vehicle {text!r}: use 1-64 letters, digits, '_', '-' or '.' "
                          "(it becomes the Zenoh key chunk bee/<vehicle>/...)")
     return text
+
+
+# The one definition of ``--vehicle ID``: every command that names a vehicle's keys declares
+# ``vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))``.
+VEHICLE_OPTION: dict[str, Any] = {"help": "Zenoh keys bee/<vehicle>/...", "parse": parse_vehicle}
 
 
 @dataclass

@@ -78,7 +78,7 @@ def bench(video: Path, scale: int, calibration: Path | None) -> dict[str, float]
                                              estimator=EstimatorConfig(scale=scale)),
                          vehicle="bench", listen=(endpoint,), wait=20.0, quiet=True,
                          fps=math.inf)
-    node = FlowNode(cfg)
+    node = FlowNode(cfg, keep_times=True)  # every frame's latency and capture time
     arrived: dict[int, float] = {}
     session = zenoh.open(zenoh_config(connect=[endpoint]))
     sub = session.declare_subscriber(key("bench", "flow"), lambda s: arrived.setdefault(
@@ -102,10 +102,12 @@ def bench(video: Path, scale: int, calibration: Path | None) -> dict[str, float]
         session.close()
         node.close()
     lat = np.array(node.latencies)
-    e2e = np.array([arrived[s] - node.captured_at[s] for s in node.captured_at if s in arrived])
+    captured = node.captured_at
+    assert captured is not None
+    e2e = np.array([arrived[s] - captured[s] for s in captured if s in arrived])
     return {"fps": node.counts["published"] / node_wall[0], "median": float(np.median(lat)),
             "p99": float(np.percentile(lat, 99)), "sub": float(np.median(e2e)),
-            "sub_p99": float(np.percentile(e2e, 99)), "lost": len(node.captured_at) - len(e2e),
+            "sub_p99": float(np.percentile(e2e, 99)), "lost": len(captured) - len(e2e),
             "frames": node.counts["published"], "dropped": node.dropped,
             "late": node.counts["late"]}
 

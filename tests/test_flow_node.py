@@ -23,6 +23,7 @@ import contextlib
 import itertools
 import json
 import queue
+import re
 import socket
 import subprocess
 import sys
@@ -46,8 +47,9 @@ from bee_sitl.camera import (
 )
 from bee_sitl.camera.estimate import FlowEstimator
 from bee_sitl.camera.picture import PictureCamera
+from bee_sitl.flight.capture import CameraSource
 from bee_sitl.flight.config import FlowNodeConfig
-from bee_sitl.flight.flow_node import FlowNode
+from bee_sitl.flight.flow_node import EXIT_CONNECT, LATENCY_WINDOW, FlowNode
 from bee_sitl.flight.launch import free_port
 from bee_sitl.frames import SOURCE_CODES, FlowFrame, key, zenoh_config
 
@@ -224,8 +226,9 @@ class Autopilot:
 
 
 def node_config(video: Video, vehicle: str, **kw) -> FlowNodeConfig:
-    return FlowNodeConfig(video=video.pattern, video_fps=FPS, camera=CAM, vehicle=vehicle,
-                          listen=(f"tcp/127.0.0.1:{free_port()}",), wait=20.0, quiet=True, **kw)
+    return FlowNodeConfig(**{"video": video.pattern, "video_fps": FPS, "camera": CAM,
+                             "vehicle": vehicle, "listen": (f"tcp/127.0.0.1:{free_port()}",),
+                             "wait": 20.0, "quiet": True, **kw})
 
 
 # ---- the command, as a process --------------------------------------------------------------
@@ -283,7 +286,8 @@ def test_body_rates_from_mavlink_derotate_the_flow(turning: Video, kind: str) ->
     port = udp_port()
     vehicle = Autopilot(port, kind)
     try:
-        cfg = node_config(turning, "fn2", mavlink=f"udpin:127.0.0.1:{port}", link_timeout=10.0)
+        cfg = node_config(turning, "fn2", mavlink=f"udpin:127.0.0.1:{port}", link_timeout=10.0,
+                          realtime=True)  # the rates are matched to frames by wall time
         frames, states, _ = run_node(cfg, N - 1)
     finally:
         vehicle.close()
@@ -321,7 +325,8 @@ def test_a_frame_without_body_rates_is_withheld_and_its_number_skipped(turning: 
         node.link.rates = lambda a, b: None if next(seen) in quiet else rates(a, b)
 
     try:
-        cfg = node_config(turning, "fn4", mavlink=f"udpin:127.0.0.1:{port}", link_timeout=10.0)
+        cfg = node_config(turning, "fn4", mavlink=f"udpin:127.0.0.1:{port}", link_timeout=10.0,
+                          realtime=True)
         frames, _, node = run_node(cfg, N - 1 - len(quiet), gyro_gaps)
     finally:
         vehicle.close()
@@ -334,6 +339,43 @@ def test_fps_limit_skips_frames_on_a_grid_and_counts_them(straight: Video) -> No
     assert np.allclose(np.diff([f.t for f in frames]), 0.1, atol=1e-9)  # every other picture
     assert [f.seq for f in frames] == list(range(len(frames))) and len(frames) == N // 2 - 1
     assert node.counts["skipped"] == N // 2
+    assert node.latencies.maxlen == LATENCY_WINDOW and node.captured_at is None  # bounded
+
+
+def test_a_tcp_link_the_autopilot_closes_ends_the_node_with_one_line(
+        straight: Video, capsys: pytest.CaptureFixture[str]) -> None:
+    """Rates for 0.2 s, then the autopilot closes its end: no rate will come again, so the node
+    exits (connect-failure code) instead of withholding every frame from then on."""
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def autopilot() -> None:
+        conn, _ = server.accept()
+        with conn:
+            for _ in range(10):
+                conn.sendall(mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR,
+                                                  M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 0).pack(mav)
+                             + mav.attitude_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav))
+                time.sleep(0.02)
+
+    thread = threading.Thread(target=autopilot, daemon=True)
+    thread.start()
+    node = FlowNode(node_config(straight, "fn8", mavlink=f"tcp:127.0.0.1:{port}", wait=0.0,
+                                link_timeout=10.0, realtime=True))
+    try:
+        start = time.monotonic()
+        assert node.run() == EXIT_CONNECT
+        assert time.monotonic() - start < 1.0  # well before the 1.2 s video's end
+    finally:
+        node.close()
+        thread.join(5)
+        server.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    why = "(the autopilot closed the link|the link was reset)"  # reset: our heartbeats unread
+    assert len(err) == 1 and re.fullmatch(
+        f"flow-node: error: --mavlink tcp:127.0.0.1:{port}: {why}, so no body rates to "
+        "derotate with; restart the node once the autopilot is back", err[0]), err
 
 
 # ---- calibration: a distorted lens remapped to the policy's pinhole ----------------------------
@@ -491,6 +533,8 @@ def test_a_bad_calibration_file_is_one_line_naming_file_and_field(
     (["flow-node", "--video", "/nonexistent/v.avi"], "--video /nonexistent/v.avi: no such file"),
     (["flow-node", "--video", "v.avi", "--fps", "0"], "--fps 0.0: must be positive"),
     (["flow-node", "--video", "v.avi", "--estimator-scale", "9"], "--estimator-scale '9'"),
+    (["flow-node", "--video", "v.avi", "--mavlink", "udpin:127.0.0.1:14551"],
+     "--video v.avi with --mavlink needs --realtime"),
 ])
 def test_a_bad_command_line_is_one_line(argv: list[str], why: str,
                                         capsys: pytest.CaptureFixture[str]) -> None:
@@ -521,17 +565,21 @@ def test_a_calibrated_video_file_is_remapped_and_timed_by_its_container(tmp_path
 
 
 class FakeCapture:
-    """cv2.VideoCapture's stand-in for a live camera: pictures at 30 frames/s, in colour."""
+    """cv2.VideoCapture's stand-in for a live camera: pictures at 30 frames/s, in colour;
+    ``stamps``: with a driver's timestamps (CAP_PROP_POS_MSEC, on its own clock), else 0."""
 
-    def __init__(self, pictures: list[np.ndarray]) -> None:
+    def __init__(self, pictures: list[np.ndarray], stamps: bool = False) -> None:
         self.pictures = [cv2.cvtColor(p, cv2.COLOR_GRAY2BGR) for p in pictures]
         self.given = 0
         self.t0 = time.monotonic()
+        self.stamps = stamps
 
     def isOpened(self) -> bool:  # noqa: N802 (OpenCV's name)
         return True
 
     def get(self, prop: int) -> float:
+        if prop == cv2.CAP_PROP_POS_MSEC and self.stamps:
+            return 4.2e6 + 1000.0 * self.given / 30.0  # the frame last read, taken on the grid
         return 30.0 if prop == cv2.CAP_PROP_FPS else 0.0
 
     def read(self) -> tuple[bool, np.ndarray]:
@@ -558,13 +606,15 @@ def test_a_live_camera_is_read_by_a_thread_on_the_fps_grid_and_every_frame_count
         [f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]]}))
     cfg = FlowNodeConfig(device=0, calibration=str(lens), camera=CAM, vehicle="fn7",
                          listen=(f"tcp/127.0.0.1:{free_port()}",), wait=20.0, quiet=True,
-                         frames=20)
+                         frames=20, video_fps=25.0)
 
     def slow_estimator(node: FlowNode) -> None:
         flow = node.estimator.flow
         node.estimator.flow = lambda *a: (time.sleep(0.08), flow(*a))[1]
 
     frames, states, node = run_node(cfg, 20, slow_estimator if slow else None)
+    assert "--video-fps applies to --video only: ignored with --camera 0" in node.warnings
+    assert node.source.clock == "read"  # the fake driver gives no stamps
     assert [f.seq for f in frames] == list(range(20))
     assert all(s["input"] == "camera 0" for s in states.values())
     c = node.counts
@@ -579,3 +629,23 @@ def test_a_live_camera_is_read_by_a_thread_on_the_fps_grid_and_every_frame_count
         assert b["frame"] - a["frame"] - 1 == (b["skipped"] - a["skipped"]) + \
             (b["dropped"] - a["dropped"]), (a, b)
     assert np.array_equal(node.rectify(fake.pictures[3]), straight.pictures[3])
+    assert np.array_equal(node.rectify(straight.pictures[3][:, :, None]), straight.pictures[3])
+
+
+def test_a_live_camera_is_timed_by_its_drivers_stamps_while_they_advance(
+        straight: Video, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The driver's stamps lie on the 30 frames/s grid; the read times jitter around it."""
+    fake = FakeCapture(straight.pictures, stamps=True)
+    monkeypatch.setattr(cv2, "VideoCapture", lambda *_: fake)
+    camera = CameraSource(0)
+    try:
+        frames = [camera.read() for _ in range(6)]
+        assert camera.clock == "driver"
+        fake.stamps = False  # the stamps stop advancing: read times from here, no jump back
+        later = [camera.read() for _ in range(4)]
+    finally:
+        camera.close()
+    t = np.array([f.t for f in frames])
+    index = np.array([f.index for f in frames])
+    assert np.allclose(t, index / 30.0, rtol=0.0, atol=1e-6), (t, index)
+    assert camera.clock == "read" and np.all(np.diff([f.t for f in frames + later]) > 0)

@@ -125,6 +125,23 @@ def test_every_json_schema_is_one_foxglove_reads() -> None:
         foxglove_datatypes({"type": "object", "properties": {"position": {"type": "array"}}})
 
 
+def test_the_state_schema_takes_a_camera_nodes_state_without_a_tunnel() -> None:
+    from bee_sitl.recording.schemas import STATE_SCHEMA
+
+    pose = {"seq": 3, "t": 0.2, "position": [0.0, 0.0, 0.0], "velocity": [0.0, 0.0, 0.0],
+            "euler": [0.0, 0.0, 0.0]}
+    node = {**pose, "source": "flow-node", "input": "camera 0", "frame": 4, "dt": 0.05,
+            "derotated": True, "rates": [0.0, 0.0, 0.5], "rates_from": "ATTITUDE",
+            "dropped": 0, "skipped": 1}  # what flow_node publishes (rates None: cleaned out)
+    jsonschema.validate(node, STATE_SCHEMA)
+    jsonschema.validate({**pose, "tunnel": "basic", "source": "pose-from"}, STATE_SCHEMA)
+    for world in (pose, {**pose, "source": "ardupilot"}):  # a world process names its tunnel
+        with pytest.raises(jsonschema.ValidationError, match="'tunnel' is a required"):
+            jsonschema.validate(world, STATE_SCHEMA)
+    with pytest.raises(jsonschema.ValidationError, match="'camera' is not one of"):
+        jsonschema.validate({**node, "tunnel": "basic", "source": "camera"}, STATE_SCHEMA)
+
+
 def test_images_are_the_observation_exactly(decoded: dict) -> None:
     for c, name in enumerate(("magnitude", "direction_right", "direction_down")):
         msgs = decoded[f"bee/t/flow/{name}"][2]

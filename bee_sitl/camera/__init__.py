@@ -3,7 +3,8 @@
 ``config`` (what fixes a camera), ``geometric`` (the paper's exact flow from planar depth),
 ``texture`` + ``picture`` (a textured grey picture from the same ray cast), ``estimate``
 (OpenCV dense flow between two pictures, derotated with the gyro), ``flow_camera`` (the
-camera on the body, either source behind one call).
+camera on the body, either source behind one call), ``calibration`` (a real camera's OpenCV
+calibration remapped to the policy's pinhole).
 """
 
 from .config import (

@@ -80,8 +80,8 @@ class Calibration:
             grid = np.linspace(0.0, math.pi, 4097)
             g2 = grid * grid
             td = grid * (1 + g2 * (k[0] + g2 * (k[1] + g2 * (k[2] + g2 * k[3]))))
-            rising = np.flatnonzero(np.diff(td) <= 0.0)  # the model folds back past here
-            end = int(rising[0]) + 1 if rising.size else grid.size
+            folds = np.flatnonzero(np.diff(td) <= 0.0)  # the model folds back past here
+            end = int(folds[0]) + 1 if folds.size else grid.size
             theta = np.interp(theta_d, td[:end], grid[:end], right=grid[end - 1])
             return theta, np.arctan2(a[1], a[0])
         crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-10)
@@ -292,8 +292,11 @@ class Rectifier:
         return (ray_theta <= reach(np.arctan2(pin.v, pin.u))).reshape(h, w)
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
-        """The policy's picture of one frame (grey uint8, or BGR: made grey first)."""
+        """The policy's picture of one frame (grey uint8 (h, w) or (h, w, 1), or BGR/BGRA:
+        made grey first)."""
         cv2 = self._cv2
+        if frame.ndim == 3 and frame.shape[2] == 1:
+            frame = frame[:, :, 0]  # a grey frame with a channel axis (some drivers give one)
         if frame.ndim == 3:
             frame = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY if frame.shape[2] == 3
                                  else cv2.COLOR_BGRA2GRAY)

@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from bee_sitl.cli.options import add_camera_options, camera_from_args
+from bee_sitl.cli.options import add_camera_options, camera_default, camera_from_args
 from bee_sitl.config import add_options, build
 
 
@@ -91,11 +91,12 @@ class Command:
         if self.exclusive:
             add_options(parser.add_mutually_exclusive_group(), cls, only=self.exclusive)
         if self.camera:
-            add_camera_options(parser, flow_source=self.flow_source)
+            add_camera_options(parser, flow_source=self.flow_source, default=camera_default(cls))
 
     def __call__(self, args: argparse.Namespace) -> int | None:
-        extra = {"camera": camera_from_args(args)} if self.camera else {}
-        return self.run(build(self.config_class(), args, **extra))
+        cls = self.config_class()
+        extra = {"camera": camera_from_args(args, camera_default(cls))} if self.camera else {}
+        return self.run(build(cls, args, **extra))
 
 
 COMMANDS: dict[str, Command] = {

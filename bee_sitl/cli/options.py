@@ -1,14 +1,16 @@
 """The camera's options, shared by the subcommands that build a camera (render, train, sim,
 flow-node).
 
-``--size WxH`` stands for two CameraConfig fields; the defaults are CameraConfig's. A camera
-node's flow is always estimated, so it has no ``--flow-source`` but the estimator's scale and
-preset instead.
+``--size WxH`` stands for two CameraConfig fields; the defaults are those of the job's config
+dataclass's ``camera`` field (``camera_default``), so none is written twice. A camera node's
+flow is always estimated, so it has no ``--flow-source`` but the estimator's scale and preset
+instead.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from bee_sitl.camera import SOURCES, CameraConfig, EstimatorConfig
 from bee_sitl.camera.config import DIS_PRESETS, METHODS
@@ -25,11 +27,12 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def add_camera_options(parser: argparse.ArgumentParser, flow_source: bool = True) -> None:
-    """--size, --log-magnitude, --flow-source, --flow-estimator, with CameraConfig's defaults;
-    ``flow_source=False`` (an estimating camera): --estimator-scale, --dis-preset instead of
-    --flow-source."""
-    d = CameraConfig()
+def add_camera_options(parser: argparse.ArgumentParser, flow_source: bool = True,
+                       default: CameraConfig | None = None) -> None:
+    """--size, --log-magnitude, --flow-source, --flow-estimator, with ``default``'s values (the
+    job's ``camera_default``; CameraConfig's if None); ``flow_source=False`` (an estimating
+    camera): --estimator-scale, --dis-preset instead of --flow-source."""
+    d = default if default is not None else CameraConfig()
     parser.add_argument("--size", default=f"{d.width}x{d.height}",
                         help=f"camera WIDTHxHEIGHT in pixels (default: {d.width}x{d.height})")
     parser.add_argument("--log-magnitude", action="store_true",
@@ -57,14 +60,20 @@ def _scale(text: str) -> int:
                                          "[1, 8]") from None
 
 
-def camera_from_args(args: argparse.Namespace) -> CameraConfig:
-    """The CameraConfig the camera options describe (other fields: defaults; without
-    --flow-source the flow is estimated)."""
+def camera_default(config_class: type) -> CameraConfig:
+    """The CameraConfig a job's config dataclass gives its ``camera`` field by default."""
+    f = next(f for f in dataclasses.fields(config_class) if f.name == "camera")
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+
+
+def camera_from_args(args: argparse.Namespace, default: CameraConfig) -> CameraConfig:
+    """The CameraConfig the camera options describe; the fields they do not set (the flow's
+    source where there is no --flow-source) are ``default``'s (``camera_default``)."""
     w, h = parse_size(args.size)
-    d = EstimatorConfig()
-    return CameraConfig(width=w, height=h, log_magnitude=args.log_magnitude,
-                        source=getattr(args, "flow_source", "image"),
-                        estimator=EstimatorConfig(
-                            method=args.flow_estimator,
-                            scale=getattr(args, "estimator_scale", d.scale),
-                            preset=getattr(args, "dis_preset", d.preset)))
+    d = default.estimator
+    return dataclasses.replace(
+        default, width=w, height=h, log_magnitude=args.log_magnitude,
+        source=getattr(args, "flow_source", default.source),
+        estimator=dataclasses.replace(d, method=args.flow_estimator,
+                                      scale=getattr(args, "estimator_scale", d.scale),
+                                      preset=getattr(args, "dis_preset", d.preset)))

@@ -16,7 +16,12 @@ from bee_sitl.camera import CameraConfig
 from bee_sitl.camera.calibration import load_calibration
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option, parse_numbers
 from bee_sitl.flight.client import parse_mavlink_url
-from bee_sitl.frames import DEFAULT_ENDPOINT, ZENOH_CONFIG_OPTION, parse_vehicle
+from bee_sitl.frames import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_VEHICLE,
+    VEHICLE_OPTION,
+    ZENOH_CONFIG_OPTION,
+)
 from bee_sitl.task import Task
 from vehicle import DEFAULT_AIRFRAME, Wind
 from vehicle.autopilot import DEFAULT_HOME, DEFAULT_URL
@@ -48,8 +53,7 @@ class SimConfig:
     lockstep: bool = field(default=False, metadata=option(
         "advance only when the setpoint answering the last frame arrived"))
     speedup: float = field(default=1.0, metadata=option("real time x N", positive=True))
-    vehicle: str = field(default="1", metadata=option(
-        "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
+    vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))
     listen: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint to listen on (repeatable)", flag="--zenoh-listen", repeat=True))
     zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
@@ -116,8 +120,7 @@ class FlowNodeConfig:
         "the autopilot, for body rates (ATTITUDE) to derotate the flow and the frames' pose "
         "(pymavlink connection string; default: none, no derotation)",
         parse=parse_mavlink_url))
-    vehicle: str = field(default="1", metadata=option(
-        "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
+    vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))
     listen: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint to listen on (repeatable)", flag="--zenoh-listen", repeat=True))
     zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
@@ -132,7 +135,7 @@ class FlowNodeConfig:
         "publish this many frames, then exit", parse=int, minimum=1))
     realtime: bool = field(default=False, metadata=option(
         "with --video: hand out its frames at its own rate, as a camera would (default: as "
-        "fast as they are estimated)"))
+        "fast as they are estimated; --mavlink needs it)"))
     wait: float = field(default=0.0, metadata=option(
         "wait up to this many seconds for a subscriber before the first frame (a replay "
         "nobody hears is lost)", minimum=0.0))

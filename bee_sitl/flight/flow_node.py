@@ -12,12 +12,15 @@ and sequence numbers as the sim's, so ``fly`` cannot tell them apart.
 Nothing is lost silently: frames a live camera gave while the estimator was busy are counted
 as dropped, frames left out by ``--fps`` as skipped, frames published later than the next
 one arrived as late; a frame with no fresh body rates is withheld, and its sequence number
-skipped so every subscriber counts the gap. The first frame has no predecessor, so published
-frame k is source frame k + 1 (from a video at F frames/s: t = (k + 1)/F).
+skipped so every subscriber counts the gap; a TCP ``--mavlink`` link the autopilot closes
+ends the node (exit 3), since no rate would come again. The first frame has no predecessor,
+so while ``--fps`` keeps every frame, published frame k is source frame k + 1 (from a video
+at F frames/s: t = (k + 1)/F).
 """
 
 from __future__ import annotations
 
+import collections
 import signal
 import sys
 import threading
@@ -28,7 +31,7 @@ import numpy as np
 
 from bee_sitl.camera.calibration import Rectifier, load_calibration
 from bee_sitl.camera.estimate import FlowEstimator
-from bee_sitl.camera.geometric import Pinhole, observation
+from bee_sitl.camera.geometric import observation
 from bee_sitl.flight.capture import CameraSource, Captured, VideoSource
 from bee_sitl.flight.config import FlowNodeConfig
 from bee_sitl.flight.gyro import VehicleLink
@@ -38,6 +41,7 @@ from bee_sitl.progress import LOG_INTERVAL, interactive
 
 GRID_SLACK = 0.25  # of a period: a frame this early for its --fps slot still takes it
 EXIT_OK, EXIT_CONNECT = 0, 3
+LATENCY_WINDOW = 1200  # published frames (a minute at 20 Hz) the latency median and p99 are of
 
 
 def _say(text: str) -> None:
@@ -45,14 +49,22 @@ def _say(text: str) -> None:
 
 
 class FlowNode:
-    """Frames in, flow frames out; ``run()`` until the video ends, a limit, or ``stop``."""
+    """Frames in, flow frames out; ``run()`` until the video ends, a limit, or ``stop``.
 
-    def __init__(self, cfg: FlowNodeConfig) -> None:
+    ``keep_times`` (a benchmark's finite run): every published frame's latency and capture time
+    (``captured_at``, by sequence number); otherwise only the last ``LATENCY_WINDOW`` latencies
+    are kept, so a node left running holds a bounded amount."""
+
+    def __init__(self, cfg: FlowNodeConfig, keep_times: bool = False) -> None:
         if (cfg.device is None) == (cfg.video is None):
             raise ValueError("give --camera INDEX or --video FILE")
         if cfg.device is not None and cfg.calibration is None:
             raise ValueError("--camera needs --calibration FILE: a lens's focal length and "
                              "distortion are not the policy's pinhole (docs/flow-node.md)")
+        if cfg.video is not None and cfg.mavlink and not cfg.realtime:
+            raise ValueError(f"--video {cfg.video} with --mavlink needs --realtime: body rates "
+                             "are matched to frames by wall time, which means nothing for "
+                             "frames decoded as fast as they go")
         self.cfg = cfg
         self.camera = cfg.camera
         self.stop = threading.Event()
@@ -66,23 +78,33 @@ class FlowNode:
         try:
             self.rectify = Rectifier(self.camera, self.source.size, calibration)
             self.estimator = FlowEstimator(self.camera)
-            self.f = Pinhole(self.camera.width, self.camera.height, self.camera.fov_deg).f
+            self.f = self.estimator.pinhole.f
             if cfg.mavlink:
                 self.link = VehicleLink(cfg.mavlink)
             self.out = FramePublisher(cfg.vehicle, cfg.listen, cfg.zenoh_config, source="camera")
+            self.obs = np.empty((3, self.camera.height, self.camera.width), np.float32)
+            self._warm_up()
         except BaseException:
             self.close()
             raise
         for w in (self.source.warning, self.rectify.warning):
             if w:
                 self.warnings.append(w)
+        if cfg.device is not None:
+            unused = [flag for flag, given in (("--video-fps", cfg.video_fps is not None),
+                                               ("--realtime", cfg.realtime)) if given]
+            if unused:
+                verb = "applies" if len(unused) == 1 else "apply"
+                self.warnings.append(f"{' and '.join(unused)} {verb} to --video only: ignored "
+                                     f"with --camera {cfg.device}")
         if self.link is None:
             self.warnings.append("no --mavlink: the flow is not derotated (the policy will see "
                                  "the vehicle's rotation as motion)")
-        self.obs = np.empty((3, self.camera.height, self.camera.width), np.float32)
-        self._warm_up()
-        self.latencies: list[float] = []  # s, capture -> publish, per published frame
-        self.captured_at: dict[int, float] = {}  # seq -> capture wall time (benchmarks)
+        # s, capture -> publish: the last LATENCY_WINDOW published frames' (all: keep_times)
+        self.latencies: collections.deque[float] = collections.deque(
+            maxlen=None if keep_times else LATENCY_WINDOW)
+        self.latency_max = 0.0  # s, of every published frame
+        self.captured_at: dict[int, float] | None = {} if keep_times else None  # seq -> wall
         self.counts = {"read": 0, "published": 0, "skipped": 0, "late": 0, "no_rates": 0,
                        "out_of_order": 0}
         self.first_t: float | None = None
@@ -97,6 +119,8 @@ class FlowNode:
         if self.link is not None and not self.link.wait(cfg.link_timeout, self.stop):
             if self.stop.is_set():
                 return EXIT_OK
+            if self.link.closed is not None:
+                return self._link_lost()
             _say(f"error: no body rates (ATTITUDE or IMU) from --mavlink {cfg.mavlink} in "
                  f"{cfg.link_timeout:g} s")
             return EXIT_CONNECT
@@ -110,6 +134,8 @@ class FlowNode:
         last_line = time.monotonic()
         self._dropped_before, self._gaps_before = self.dropped, self.gaps
         while not self.stop.is_set():
+            if self.link is not None and self.link.closed is not None:
+                return self._link_lost()  # no rate will come again: withholding is forever
             cap = self.source.read()
             if cap is None:
                 break
@@ -176,7 +202,9 @@ class FlowNode:
             "dropped": cap.dropped, "skipped": self.counts["skipped"]})  # up to this frame
         latency = self.out.published_at - cap.wall
         self.latencies.append(latency)
-        self.captured_at[self.out.seq] = cap.wall
+        self.latency_max = max(self.latency_max, latency)
+        if self.captured_at is not None:
+            self.captured_at[self.out.seq] = cap.wall
         self.counts["published"] += 1
         if latency > dt:  # the next frame was due before this one went out
             self.counts["late"] += 1
@@ -189,6 +217,12 @@ class FlowNode:
         blank = np.zeros((h, w), np.uint8)
         observation(self.estimator.flow(blank, blank, 1.0, np.zeros(3)), self.f,
                     self.camera.log_magnitude, self.obs.reshape(3, -1))
+
+    def _link_lost(self) -> int:
+        assert self.link is not None
+        _say(f"error: --mavlink {self.cfg.mavlink}: {self.link.closed}, so no body rates to "
+             "derotate with; restart the node once the autopilot is back")
+        return EXIT_CONNECT
 
     def _wait_for_subscriber(self, seconds: float) -> bool:
         assert self.out is not None
@@ -213,8 +247,10 @@ class FlowNode:
         return getattr(self.source, "missed", 0) - self._gaps_before
 
     def stats(self) -> dict[str, Any]:
-        """What ``--stats`` writes: every count, the frame rate, the latencies (s)."""
-        lat = np.array(self.latencies) if self.latencies else np.zeros(1)
+        """What ``--stats`` writes: every count, the frame rate, the latencies (s: median and
+        p99 of the last ``LATENCY_WINDOW`` frames, the maximum of all)."""
+        lat = np.fromiter(self.latencies, float, len(self.latencies)) if self.latencies \
+            else np.zeros(1)
         span = (self.last_t - self.first_t) if self.last_t is not None and \
             self.first_t is not None else 0.0
         return {**self.counts, "dropped": self.dropped, "camera_gaps": self.gaps,
@@ -222,8 +258,9 @@ class FlowNode:
                 "frame_time_s": span, "rate_hz": self.counts["published"] / span if span else 0,
                 "latency_median_s": float(np.median(lat)),
                 "latency_p99_s": float(np.percentile(lat, 99)),
-                "latency_max_s": float(lat.max()), "coverage": self.rectify.coverage,
-                "derotated": self.link is not None}
+                "latency_max_s": self.latency_max, "coverage": self.rectify.coverage,
+                "derotated": self.link is not None,
+                "camera_clock": getattr(self.source, "clock", None)}
 
     def summary(self) -> str:
         """The one line printed at the end (and as progress): nothing lost goes unsaid."""

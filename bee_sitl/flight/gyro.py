@@ -6,13 +6,14 @@ frames let the estimator subtract the rotation. ArduPilot's ATTITUDE carries the
 pitchspeed, yawspeed: FRD body rates, rad/s); without it the IMU's gyro (SCALED_IMU*,
 RAW_IMU, mrad/s as ArduPilot sends them) stands in. LOCAL_POSITION_NED and ATTITUDE's angles
 fill the frame's pose. A thread reads the link; each sample is kept with its arrival time, so a
-frame pair averages the rates that arrived between its two frames.
+frame pair averages the rates that arrived between its two frames. A TCP link the autopilot
+closes (or resets) sets ``closed`` and ends the thread: no rate will come again, and the node
+exits instead of withholding every frame from then on.
 """
 
 from __future__ import annotations
 
 import collections
-import sys
 import threading
 import time
 from typing import Any
@@ -75,7 +76,7 @@ class VehicleLink:
                 msg = self.conn.recv_match(blocking=True, timeout=0.1)
             except (OSError, ConnectionError):
                 if self.closed is not None:
-                    return  # no more rates: the node withholds its frames and says so
+                    return  # no more rates: the node sees ``closed``, says so and exits
                 time.sleep(0.1)
                 continue
             if msg is not None:
@@ -83,8 +84,7 @@ class VehicleLink:
 
     def _lost(self, why: str) -> None:
         if self.closed is None:
-            self.closed = why
-            print(f"flow-node: --mavlink {self.url}: {why}", file=sys.stderr, flush=True)
+            self.closed = why  # the node says it, once, and exits
         raise ConnectionError(why)
 
     def _request_streams(self) -> None:
@@ -126,9 +126,11 @@ class VehicleLink:
                 self.received += 1
 
     def wait(self, timeout: float, stop: threading.Event | None = None) -> bool:
-        """True once body rates have arrived; False after ``timeout`` s (or ``stop``)."""
+        """True once body rates have arrived; False after ``timeout`` s, ``stop``, or once the
+        link has closed (``closed`` says why)."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
+        while time.monotonic() < deadline and not (stop is not None and stop.is_set()) \
+                and self.closed is None:
             if self.received:
                 return True
             time.sleep(0.02)

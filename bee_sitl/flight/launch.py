@@ -23,7 +23,7 @@ import numpy as np
 
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
 from bee_sitl.flight.config import DEFAULT_HOME, parse_home
-from bee_sitl.frames import ZENOH_CONFIG_OPTION, parse_vehicle
+from bee_sitl.frames import DEFAULT_VEHICLE, VEHICLE_OPTION, ZENOH_CONFIG_OPTION
 
 
 def free_port() -> int:
@@ -69,8 +69,7 @@ class LaunchConfig:
     seed: int = field(default=0, metadata=option("draws the spawn point"))
     start: str = field(default="ground", metadata=option(
         "take off from the floor, or start hovering at the spawn", choices=("ground", "air")))
-    vehicle: str = field(default="1", metadata=option(
-        "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
+    vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))
     record: str | None = field(default=None, metadata=option(
         "also record the flight (frames, state, commands) to this MCAP file"))
     gcs: str | None = field(default=None, metadata=option(

@@ -34,6 +34,8 @@ from bee_sitl.flight.client import (  # noqa: F401 (re-exported: fly's exit code
 )
 from bee_sitl.frames import (
     DEFAULT_ENDPOINT,
+    DEFAULT_VEHICLE,
+    VEHICLE_OPTION,
     ZENOH_CONFIG_OPTION,
     FlowFrame,
     FrameCheck,
@@ -41,7 +43,6 @@ from bee_sitl.frames import (
     encode_json,
     key,
     open_session,
-    parse_vehicle,
     zenoh_config,
 )
 from bee_sitl.progress import interactive
@@ -67,8 +68,7 @@ class FlyConfig:
         "the autopilot (pymavlink connection string)", parse=parse_mavlink_url))
     tunnel: str = field(default="basic", metadata=option(
         "tunnel whose goal line and bounds end the flight"))
-    vehicle: str = field(default="1", metadata=option(
-        "Zenoh keys bee/<vehicle>/...", parse=parse_vehicle))
+    vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))
     zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint of the frame publisher (repeatable)", repeat=True))
     zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
@@ -136,6 +136,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     result = FlightResult(outcome="aborted")
     try:
         first = _first_frame(frames, check, link, cfg.link_timeout)  # all checks before take-off
+        _note_source(first, cam.get("source", "geometric"))
         frames.put(first)
         link.prepare(height)
         target = task.initial_target()
@@ -233,6 +234,16 @@ def _refused(check: FrameCheck, what: str) -> None:
     """One line per refused frame for the first few, then one per hundred."""
     if check.refused <= 3 or check.refused % 100 == 0:
         print(f"fly: {what} ({check.refused} refused so far)", file=sys.stderr, flush=True)
+
+
+def _note_source(frame: FlowFrame, trained_on: str) -> None:
+    """One line when the frames' flow is not the kind the policy learnt on: it flies, but the
+    gap is measured (README, "Flying on flow from pictures") and a researcher should know."""
+    made = frame.source_name
+    estimated = made in ("image", "camera")
+    if (trained_on == "image") != estimated:
+        print(f"fly: note: the policy was trained on {trained_on} flow, these frames carry "
+              f"{made} flow", file=sys.stderr, flush=True)
 
 
 def _first_frame(frames: queue.Queue[FlowFrame], check: FrameCheck, link: Link,

@@ -1,9 +1,10 @@
-"""What a world process puts on Zenoh: one vehicle's numbered flow frames and state.
+"""What a frame source puts on Zenoh: one vehicle's numbered flow frames and state.
 
-Shared by every source of a vehicle's pose (our autopilot's airframe, ArduPilot driving the
-airframe, a real vehicle's telemetry), so ``fly`` and the recorder see the same stream
-whichever produced it. Frames go reliable with congestion control BLOCK: a slow recorder
-slows the sim rather than losing frames (docs/frames.md).
+Shared by every source of frames (our autopilot's airframe, ArduPilot driving the airframe, a
+real vehicle's telemetry in a virtual tunnel, and the camera node: a real camera's estimated
+flow, ``flow_node``), so ``fly`` and the recorder see the same stream whichever produced it.
+Frames go reliable with congestion control BLOCK: a slow recorder slows the sim (or the camera
+node) rather than losing frames (docs/frames.md).
 """
 
 from __future__ import annotations
@@ -26,13 +27,17 @@ class FramePublisher:
         ``source``: what made the flow (``frames.SOURCE_CODES``), said in every frame."""
         import zenoh
 
+        self.source = SOURCE_CODES[source]  # an unknown source fails before a session opens
         self.session = open_session(zenoh_config(listen=list(listen), config_file=config_file))
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}
-        self._flow = self.session.declare_publisher(key(vehicle, "flow"), **reliable)
-        self._state = self.session.declare_publisher(key(vehicle, "state"), **reliable)
+        try:
+            self._flow = self.session.declare_publisher(key(vehicle, "flow"), **reliable)
+            self._state = self.session.declare_publisher(key(vehicle, "state"), **reliable)
+        except BaseException:
+            self.session.close()  # its publishers with it: no session left open behind a refusal
+            raise
         self.seq = -1
-        self.source = SOURCE_CODES[source]
         self.frame: tuple[bytes, bytes] | None = None  # the last frame, as sent
         self.published_at = 0.0  # wall time of the last frame (latency measurements)
 

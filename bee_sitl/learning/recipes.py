@@ -20,8 +20,8 @@ choices did (runs 1-9).
 
 ``image`` makes agents that fly on flow estimated from pictures (``CameraConfig(source=
 "image")``): agent i starts from the shipped robust agent i and goes on with the robust
-recipe's tunnels, wind and replay for 30 epochs, on image flow, at a third of the learning rate
-annealed to zero; validated (on image flow) every 5th epoch from the 10th. Starting from the
+recipe's tunnels, wind and replay for 60 epochs, on image flow, at its learning rate annealed
+to zero; validated (on image flow) every 5th epoch from the 20th. Starting from the
 geometric agents rather than from scratch keeps the cost at a tenth: an image-flow step costs
 about 6× a geometric one (the picture and OpenCV's estimate), and the skills (centring,
 passing columns) carry over; what changes is the input's noise (README "Flying on flow from
@@ -94,9 +94,9 @@ RECIPES: dict[str, Recipe] = {
         wind={"east": [-1.5, 1.5], "gust": [0.0, 0.6]}, validation_wind=(1.0, -1.0)),
     "image": Recipe(
         name="image",
-        ppo={**PAPER_PPO, "batch_size": 256, "n_epochs": 4, "learning_rate": 1e-4},
-        n_envs=8, steps_per_epoch=2048, epochs=30, anneal_lr=True, validate_every=5,
-        validate_from=10, validation_episodes=4, pool=512, pool_share=0.6, pool_replay=0.5,
+        ppo={**PAPER_PPO, "batch_size": 256, "n_epochs": 4},
+        n_envs=8, steps_per_epoch=2048, epochs=60, anneal_lr=True, validate_every=5,
+        validate_from=20, validation_episodes=4, pool=512, pool_share=0.6, pool_replay=0.5,
         validation_pool=64,
         pool_options=dict(ROBUST_POOL_OPTIONS), validation_options=dict(BENCHMARK_OPTIONS),
         wind={"east": [-1.5, 1.5], "gust": [0.0, 0.6]}, validation_wind=(1.0, -1.0),

@@ -20,12 +20,14 @@ import json
 from pathlib import Path
 from typing import Any
 
+from bee_sitl.frames import DEFAULT_VEHICLE
+
 
 def _config(panel: Any) -> dict[str, Any]:
     return json.loads(panel.to_json())["config"]
 
 
-def layout(vehicle: str = "1") -> dict[str, Any]:
+def layout(vehicle: str = DEFAULT_VEHICLE) -> dict[str, Any]:
     """The layout of vehicle ``vehicle``'s channels (topics ``bee/<vehicle>/...``)."""
     import foxglove.layouts as fl
 
@@ -89,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bee_sitl.recording.layout",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("out", nargs="?", default="docs/foxglove-layout.json")
-    ap.add_argument("--vehicle", default="1")
+    ap.add_argument("--vehicle", default=DEFAULT_VEHICLE)
     args = ap.parse_args(argv)
     Path(args.out).write_text(json.dumps(layout(args.vehicle), indent=2) + "\n")
     print(f"wrote {args.out}")

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from bee_sitl.frames import DEFAULT_VEHICLE
+
 BACKGROUND, PANEL, TEXT = "#15151a", "#1f1f26", "#d6d6dc"
 
 
@@ -87,7 +89,7 @@ def _style(ax, title: str) -> None:
         s.set_color("#3a3a44")
 
 
-def draw(path: str | Path, out: str | Path, vehicle: str = "1") -> Path:
+def draw(path: str | Path, out: str | Path, vehicle: str = DEFAULT_VEHICLE) -> Path:
     """The figure of recording ``path``, at the frame midway along the flown track."""
     import matplotlib
 
@@ -181,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("recording")
     ap.add_argument("out", nargs="?", default="figures/foxglove-view.png")
-    ap.add_argument("--vehicle", default="1")
+    ap.add_argument("--vehicle", default=DEFAULT_VEHICLE)
     args = ap.parse_args(argv)
     print(f"wrote {draw(args.recording, args.out, args.vehicle)}")
     return 0

@@ -87,13 +87,15 @@ def _number(what: str) -> dict[str, Any]:
 _DRAFT = "https://json-schema.org/draft/2020-12/schema"
 _SEQ = {"type": "integer", "minimum": 0, "description": "the flow frame's sequence number"}
 _T = _number("simulation time, s")
+STATE_SOURCES = ("ardupilot", "pose-from", "flow-node")  # a state's "source"; ours has none
 
 STATE_SCHEMA: dict[str, Any] = {
     "$schema": _DRAFT, "title": STATE_TYPE, "type": "object",
     "description": "the sim's vehicle state, one per flow frame (docs/frames.md)",
     "properties": {
         "seq": _SEQ, "t": _T,
-        "tunnel": {"type": "string", "description": "the tunnel's name (tunnels.load)"},
+        "tunnel": {"type": "string", "description":
+                   "the tunnel's name (tunnels.load); absent from a camera node's state"},
         "position": _vec3("NED m, floor at z = 0"), "velocity": _vec3("NED m/s"),
         "euler": _vec3("roll, pitch, yaw rad (ZYX, body FRD in NED)"),
         "armed": {"type": "boolean"},
@@ -102,7 +104,8 @@ STATE_SCHEMA: dict[str, Any] = {
         "crashed": {"type": "string", "description": "what the vehicle hit; absent until then"},
         "stalled_s": {"type": "number", "minimum": 0, "description":
                       "wall s the sim fell behind and did not make up (ours)"},
-        "source": {"type": "string", "description": "ardupilot or pose-from; absent for ours"},
+        "source": {"type": "string", "enum": list(STATE_SOURCES),
+                   "description": "ardupilot, pose-from or flow-node; absent for ours"},
         "motor_commands": {"type": "array", "items": {"type": "number"},
                            "description": "ESC commands in [0, 1] (ardupilot)"},
         "frames_lost": {"type": "integer", "minimum": 0, "description": "(ardupilot)"},
@@ -111,8 +114,22 @@ STATE_SCHEMA: dict[str, Any] = {
         "anchor_yaw": _number("the real vehicle's heading at arming, rad (pose-from)"),
         "vehicle_ned": _vec3("the real vehicle's NED position, m (pose-from)"),
         "min_clearance": _number("closest approach so far, m (pose-from)"),
+        "input": {"type": "string", "description": "the camera or video read (flow-node)"},
+        "frame": {"type": "integer", "minimum": 0,
+                  "description": "the source frame this flow ends at (flow-node)"},
+        "dt": _number("s between the frame pair the flow is of (flow-node)"),
+        "derotated": {"type": "boolean", "description": "body rates subtracted (flow-node)"},
+        "rates": _vec3("FRD body rates subtracted, rad/s (flow-node)"),
+        "rates_from": {"type": "string", "description": "ATTITUDE or an IMU's (flow-node)"},
+        "dropped": {"type": "integer", "minimum": 0,
+                    "description": "source frames dropped so far (flow-node)"},
+        "skipped": {"type": "integer", "minimum": 0,
+                    "description": "source frames left out by --fps so far (flow-node)"},
     },
-    "required": ["seq", "t", "tunnel", "position", "velocity", "euler"],
+    "required": ["seq", "t", "position", "velocity", "euler"],
+    # every world process names its tunnel; a camera node has none
+    "if": {"properties": {"source": {"const": "flow-node"}}, "required": ["source"]},
+    "else": {"required": ["tunnel"]},
 }
 
 COMMAND_SCHEMA: dict[str, Any] = {
