@@ -1,13 +1,14 @@
 """SHAP analysis wall time: a 600-frame flight explained by the four shipped agents, 2 cores.
 
 Run: python benchmarks/analyse.py [--frames N] [--jobs J] [--engine batched|shap]
-                                  [--figures DIR] [--agents paper|robust]
+                                  [--figures DIR] [--agents paper|robust|image]
 Target: <= 60 s for 600 frames, background 10 % of them, four agents (agent0..3), 2 cores.
 The frames come from flying the in-process env (tunnel "basic", test spawns) with agent 0's
 deterministic policy (of the --agents set, default the paper recipe's), episode after episode,
 until there are enough; the flight is timed
 separately. Prints the seconds, the additivity check and the finding's numbers (as JSON).
---figures also writes the paper's figure, the per-agent figure and the animation.
+--figures also writes the paper's figure, the per-agent figure and the animation. Agents that
+fly on estimated flow (--agents image) are also measured against the geometric flow's edges.
 The measured results are in README.md ("The finding, measured", "Benchmarks") and
 docs/design-notes.md ("SHAP: DeepExplainer's rules, batched").
 """
@@ -24,8 +25,12 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 import numpy as np
 
 
-def fly(n_frames: int, seed: int = 0, which: str = "paper") -> tuple[np.ndarray, np.ndarray]:
-    """(N, C, H, W) observations and (N, 4) poses (x, y, z, yaw) of agent 0's flights."""
+def fly(n_frames: int, seed: int = 0,
+        which: str = "paper") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, C, H, W) observations, (N, 4) poses (x, y, z, yaw) of agent 0's flights, and the
+    geometric camera's observations of the same states (the scene's true flow edges, where
+    the agents fly on flow estimated from pictures)."""
+    from bee_sitl.camera import FlowCamera
     from bee_sitl.env import BeeTunnelEnv
     from bee_sitl.learning.actors import model_actor
     from bee_sitl.learning.checkpoint import env_kwargs, load_policy, shipped_agents
@@ -33,7 +38,8 @@ def fly(n_frames: int, seed: int = 0, which: str = "paper") -> tuple[np.ndarray,
     model, meta = load_policy(shipped_agents(which)[0])
     act = model_actor(model)
     env = BeeTunnelEnv(tunnels="basic", spawn="test", **env_kwargs(meta))  # its own airframe
-    obs_list, poses = [], []
+    truth_cam = FlowCamera(env.camera_config.with_source("geometric"))
+    obs_list, poses, truth = [], [], []
     episode = 0
     while len(obs_list) < n_frames:
         obs, _ = env.reset(seed=seed + episode)
@@ -43,9 +49,11 @@ def fly(n_frames: int, seed: int = 0, which: str = "paper") -> tuple[np.ndarray,
             s = env.quad.state
             obs_list.append(obs)
             poses.append([*s.position, s.euler[2]])
+            truth.append(truth_cam.render(env.tunnel, s.position, s.R_world_from_body,
+                                          s.velocity, s.body_rates).obs)
             obs, _, term, trunc, _ = env.step(act(obs[None])[0])
             done = term or trunc
-    return np.stack(obs_list), np.array(poses)
+    return np.stack(obs_list), np.array(poses), np.stack(truth)
 
 
 def main() -> None:
@@ -56,7 +64,7 @@ def main() -> None:
     ap.add_argument("--engine", default="batched", choices=("batched", "shap"))
     ap.add_argument("--sigma", type=float, default=1.0)
     ap.add_argument("--figures", help="folder for the figures and the GIF (default: none)")
-    ap.add_argument("--agents", default="paper", choices=("paper", "robust"),
+    ap.add_argument("--agents", default="paper", choices=("paper", "robust", "image"),
                     help="which shipped set flies and is explained")
     args = ap.parse_args()
 
@@ -65,7 +73,7 @@ def main() -> None:
     from bee_sitl.learning.checkpoint import shipped_agents
 
     t0 = time.perf_counter()
-    obs, poses = fly(args.frames, which=args.agents)
+    obs, poses, truth = fly(args.frames, which=args.agents)
     t_fly = time.perf_counter() - t0
     agents = shipped_agents(args.agents)
     t0 = time.perf_counter()
@@ -84,6 +92,9 @@ def main() -> None:
     print("output share of |SHAP| (forward, lateral) per agent:",
           np.round(res["output_share"], 3).tolist())
     print(json.dumps(found, indent=2))
+    if not np.array_equal(obs, truth):  # estimated flow: also against the scene's own edges
+        print("against the geometric flow's discontinuities of the same frames:")
+        print(json.dumps(finding(res["maps"], res["mean"], truth, k=1), indent=2))
     if args.figures:
         import tunnels
         from bee_sitl.attention import figures

@@ -241,3 +241,32 @@ def test_parallel_evaluation_runs_the_same_episodes() -> None:
     assert [(e.tunnel, e.seed, e.outcome, e.steps) for e in one] == \
         [(e.tunnel, e.seed, e.outcome, e.steps) for e in two]
     assert all(np.array_equal(a.trajectory, b.trajectory) for a, b in zip(one, two, strict=True))
+
+
+@pytest.mark.slow
+def test_image_recipe_goes_on_from_the_robust_agent_on_image_flow(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    import torch
+
+    from bee_sitl.learning import recipes
+    from bee_sitl.learning.checkpoint import load_model, shipped_agents
+
+    # learning rate 0: one epoch of PPO moves no weight, so the checkpoint *is* where it
+    # started — robust agent 0's network exactly, not a fresh initialisation
+    small = dataclasses.replace(recipes.RECIPES["image"], pool=0, pool_share=0.0,
+                                validation_pool=0, validation_wind=(), wind=None,
+                                validate_every=1, validate_from=0)
+    monkeypatch.setitem(recipes.RECIPES, "image", small)
+    cfg = TrainConfig(recipe="image", out=str(tmp_path), agents=1, epochs=1,
+                      steps_per_epoch=64, tunnels="basic", eval_episodes=1,
+                      ppo={"batch_size": 32, "n_epochs": 1, "learning_rate": 0.0})
+    assert cfg.env_kwargs()["camera"]["source"] == "image"
+    best = train_agent(cfg, 0)
+    meta = read_meta(best)
+    assert meta["env"]["camera"]["source"] == "image" and meta["recipe"] == "image"
+    start = load_model(shipped_agents("robust")[0]).policy.state_dict()
+    got = load_model(best).policy.state_dict()
+    assert start.keys() == got.keys()
+    assert all(torch.equal(start[k], got[k]) for k in start)

@@ -156,7 +156,10 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
                               "--wind", ",".join(f"{v:.9g}" for v in args.wind),
                               "--gust", f"{args.gust:.9g}",
                               "--quiet", *timing, *zcfg["sim"]]
-                             + (["--log-magnitude"] if cam.get("log_magnitude") else []))
+                             + (["--log-magnitude"] if cam.get("log_magnitude") else [])
+                             + ["--flow-source", cam.get("source", "geometric"),  # as trained
+                                "--flow-estimator",
+                                cam.get("estimator", {}).get("method", "dis")])
         recorder = None
         if args.record:
             recorder = children.start([*py, "record", "--out", args.record, "--zenoh-connect",
