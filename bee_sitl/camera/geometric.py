@@ -68,6 +68,7 @@ class Pinhole:
 
 @nb.njit(cache=True)
 def _rotate(R, rays, dxs, dys, dzs):
+    """Rays (N, 3) in the camera frame through R (world from camera), one array per axis."""
     for k in range(rays.shape[0]):
         cx = rays[k, 0]
         cy = rays[k, 1]
@@ -82,13 +83,7 @@ def _render(origin, R_wc, rays, us, vs, f, V, W, angular, log_mag, max_range,
             segments, seg_top, ellipses, ell_top, dxs, dys, dzs, depth, rng, hit, flow, obs):
     """Ray cast + planar depth + flow + observation, in preallocated arrays."""
     n = rays.shape[0]
-    for k in range(n):  # camera rays into the world frame
-        cx = rays[k, 0]
-        cy = rays[k, 1]
-        cz = rays[k, 2]
-        dxs[k] = R_wc[0, 0] * cx + R_wc[0, 1] * cy + R_wc[0, 2] * cz
-        dys[k] = R_wc[1, 0] * cx + R_wc[1, 1] * cy + R_wc[1, 2] * cz
-        dzs[k] = R_wc[2, 0] * cx + R_wc[2, 1] * cy + R_wc[2, 2] * cz
+    _rotate(R_wc, rays, dxs, dys, dzs)  # camera rays into the world frame
     cast_rays(origin[0], origin[1], origin[2], dxs, dys, dzs,
               segments, seg_top, ellipses, ell_top, max_range, rng, hit)
     for k in range(n):
@@ -108,46 +103,49 @@ def _render(origin, R_wc, rays, us, vs, f, V, W, angular, log_mag, max_range,
             fu = 0.0
             fv = 0.0
         if angular:
-            fu += u * v / f * W[0] - (f + u * u / f) * W[1] + v * W[2]
-            fv += (f + v * v / f) * W[0] - u * v / f * W[1] - u * W[2]
+            ru, rv = _rotation(u, v, f, W)
+            fu += ru
+            fv += rv
         flow[0, k] = fu
         flow[1, k] = fv
-        m = math.sqrt(fu * fu + fv * fv)
-        if m > 0.0:
-            obs[1, k] = fu / m
-            obs[2, k] = fv / m
-        else:
-            obs[1, k] = 0.0
-            obs[2, k] = 0.0
-        mag = m / f
-        obs[0, k] = math.log1p(mag) if log_mag else mag
+        _channels(fu, fv, f, log_mag, obs, k)
+
+
+@nb.njit(cache=True, inline="always")
+def _rotation(u, v, f, W):
+    """The flow at pixel (u, v) of a rotation at camera-frame rates W (rad/s)."""
+    return (u * v / f * W[0] - (f + u * u / f) * W[1] + v * W[2],
+            (f + v * v / f) * W[0] - u * v / f * W[1] - u * W[2])
+
+
+@nb.njit(cache=True, inline="always")
+def _channels(fu, fv, f, log_mag, obs, k):
+    """The observation's rule for one pixel's flow: |flow|/f (or its log1p), unit direction."""
+    m = math.sqrt(fu * fu + fv * fv)
+    if m > 0.0:
+        obs[1, k] = fu / m
+        obs[2, k] = fv / m
+    else:
+        obs[1, k] = 0.0
+        obs[2, k] = 0.0
+    mag = m / f
+    obs[0, k] = math.log1p(mag) if log_mag else mag
 
 
 @nb.njit(cache=True)
 def rotational_flow(us, vs, f, W, flow):
     """Subtract the flow a rotation at camera-frame rates W (rad/s) adds: derotation."""
     for k in range(us.shape[0]):
-        u = us[k]
-        v = vs[k]
-        flow[0, k] -= u * v / f * W[0] - (f + u * u / f) * W[1] + v * W[2]
-        flow[1, k] -= (f + v * v / f) * W[0] - u * v / f * W[1] - u * W[2]
+        ru, rv = _rotation(us[k], vs[k], f, W)
+        flow[0, k] -= ru
+        flow[1, k] -= rv
 
 
 @nb.njit(cache=True)
 def observation(flow, f, log_mag, obs):
     """The agent's three channels from a (2, N) flow, as the geometric kernel makes them."""
     for k in range(flow.shape[1]):
-        fu = flow[0, k]
-        fv = flow[1, k]
-        m = math.sqrt(fu * fu + fv * fv)
-        if m > 0.0:
-            obs[1, k] = fu / m
-            obs[2, k] = fv / m
-        else:
-            obs[1, k] = 0.0
-            obs[2, k] = 0.0
-        mag = m / f
-        obs[0, k] = math.log1p(mag) if log_mag else mag
+        _channels(flow[0, k], flow[1, k], f, log_mag, obs, k)
 
 
 def yaw_matrix(yaw: float) -> np.ndarray:

@@ -30,7 +30,7 @@ pictures").
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from tunnels.pools import BENCHMARK_OPTIONS
@@ -92,13 +92,7 @@ RECIPES: dict[str, Recipe] = {
         validation_pool=64,
         pool_options=dict(ROBUST_POOL_OPTIONS), validation_options=dict(BENCHMARK_OPTIONS),
         wind={"east": [-1.5, 1.5], "gust": [0.0, 0.6]}, validation_wind=(1.0, -1.0)),
-    "image": Recipe(
-        name="image",
-        ppo={**PAPER_PPO, "batch_size": 256, "n_epochs": 4},
-        n_envs=8, steps_per_epoch=2048, epochs=60, anneal_lr=True, validate_every=5,
-        validate_from=20, validation_episodes=4, pool=512, pool_share=0.6, pool_replay=0.5,
-        validation_pool=64,
-        pool_options=dict(ROBUST_POOL_OPTIONS), validation_options=dict(BENCHMARK_OPTIONS),
-        wind={"east": [-1.5, 1.5], "gust": [0.0, 0.6]}, validation_wind=(1.0, -1.0),
-        start_from="robust", flow_source="image"),
 }
+# the robust recipe on flow from pictures, going on from its shipped agents
+RECIPES["image"] = replace(RECIPES["robust"], name="image", epochs=60, validate_every=5,
+                           validate_from=20, start_from="robust", flow_source="image")
