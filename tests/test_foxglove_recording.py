@@ -338,3 +338,19 @@ def test_the_preview_figure_draws_from_the_decoded_file(decoded: dict, tmp_path:
     assert len(d["bee/t/pose"]) == N and d["bee/t/pose"][0][0] == pytest.approx(T0)
     out = draw(decoded["path"], tmp_path / "view.png", vehicle="t")
     assert out.stat().st_size > 20_000
+
+
+def test_the_flow_source_survives_the_recording(tmp_path: Path) -> None:
+    """A frame of estimated flow (source 1, image; 2, a camera node) reads back as such; the
+    protobuf field is new, so a geometric frame (0) is the default and old files read as it."""
+    rec = Recorder(tmp_path / "src.mcap")
+    sources = [0, 1, 2]
+    for k, src in enumerate(sources):
+        f = frame(k)
+        f.source = src
+        rec.write("bee/t/flow", *f.encode())
+        rec.write("bee/t/state", state(f), None)
+    rec.close()
+    frames_read = read(tmp_path / "src.mcap").frames
+    assert [f.source for f in frames_read] == sources
+    assert [f.source_name for f in frames_read] == ["geometric", "image", "camera"]

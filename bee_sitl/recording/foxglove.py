@@ -236,7 +236,8 @@ def frame_messages(prefix: str, f: FlowFrame) -> list[Message]:
     flow_cls = schemas.flow_frame_class()
     raw = flow_cls(seq=seq, t=f.t, position=list(map(float, f.position)),
                    velocity=list(map(float, f.velocity)), euler=list(map(float, f.euler)),
-                   channels=c, height=h, width=w, obs=obs.tobytes())
+                   channels=c, height=h, width=w, obs=obs.tobytes(),
+                   source=f.source)
     out = [Message(f"{prefix}/flow", schemas.proto_schema(flow_cls), raw.SerializeToString(),
                    ns, seq)]
 

@@ -321,4 +321,4 @@ def _frame(data: bytes) -> FlowFrame:
                          f"{m.channels}x{m.height}x{m.width}")
     return FlowFrame(seq=m.seq, t=m.t, position=np.array(m.position),
                      velocity=np.array(m.velocity), euler=np.array(m.euler),
-                     obs=obs.reshape(m.channels, m.height, m.width))
+                     obs=obs.reshape(m.channels, m.height, m.width), source=m.source)

@@ -58,7 +58,10 @@ def flow_frame_class() -> type:
               ("channels", F.TYPE_UINT32, F.LABEL_OPTIONAL),
               ("height", F.TYPE_UINT32, F.LABEL_OPTIONAL),
               ("width", F.TYPE_UINT32, F.LABEL_OPTIONAL),
-              ("obs", F.TYPE_BYTES, F.LABEL_OPTIONAL)]  # float32 LE, C-order (C, H, W)
+              ("obs", F.TYPE_BYTES, F.LABEL_OPTIONAL),  # float32 LE, C-order (C, H, W)
+              # what made the flow (bee_sitl.frames.SOURCE_CODES; 0, geometric, in
+              # recordings made before the field existed)
+              ("source", F.TYPE_UINT32, F.LABEL_OPTIONAL)]
     for number, (name, kind, label) in enumerate(fields, 1):
         msg.field.add(name=name, number=number, type=kind, label=label)
     pool = descriptor_pool.DescriptorPool()  # our own pool: no clash with anyone's default
