@@ -54,3 +54,24 @@ def test_arming_refused_for_too_long_ends_with_the_autopilots_reason() -> None:
     link, _ = _link(refusals=10**6)
     with pytest.raises(FlyError, match=r"refused .* for 0\.05 s; the autopilot said: Arm: Need"):
         link.arm(patience=0.05, retry=0.01)
+
+
+def test_fly_notes_flow_of_another_kind_than_the_policy_learnt_on(capsys) -> None:
+    import numpy as np
+
+    from bee_sitl.flight.onboard import _note_source
+    from bee_sitl.frames import SOURCE_CODES, FlowFrame
+
+    def frame(source: str) -> FlowFrame:
+        z = np.zeros(3)
+        return FlowFrame(0, 0.0, z, z, z, np.zeros((3, 2, 2), np.float32),
+                         SOURCE_CODES[source])
+
+    for trained, made, noted in [("geometric", "geometric", False), ("geometric", "image", True),
+                                 ("geometric", "camera", True), ("image", "camera", False),
+                                 ("image", "image", False), ("image", "geometric", True)]:
+        _note_source(frame(made), trained)
+        err = capsys.readouterr().err
+        assert bool(err) is noted, (trained, made)
+        if noted:
+            assert f"trained on {trained} flow" in err and f"carry {made} flow" in err
