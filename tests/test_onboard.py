@@ -75,3 +75,21 @@ def test_fly_notes_flow_of_another_kind_than_the_policy_learnt_on(capsys) -> Non
         assert bool(err) is noted, (trained, made)
         if noted:
             assert f"trained on {trained} flow" in err and f"carry {made} flow" in err
+
+
+def test_the_launcher_flies_the_camera_a_checkpoint_was_trained_on() -> None:
+    """The sim's camera options from a checkpoint's stored camera parse back to that camera,
+    estimator and all: a policy trained on DIS fast at 2× is not flown on the defaults."""
+    import argparse
+    from dataclasses import asdict
+
+    from bee_sitl.camera import CameraConfig
+    from bee_sitl.cli.options import add_camera_options, camera_from_args
+    from bee_sitl.flight.launch import _camera_args
+
+    trained = CameraConfig(width=64, height=48, log_magnitude=True, source="image",
+                           estimator={"method": "dis", "preset": "fast", "scale": 2})
+    parser = argparse.ArgumentParser()
+    add_camera_options(parser)
+    args = parser.parse_args(_camera_args(asdict(trained)))
+    assert camera_from_args(args, CameraConfig()) == trained

@@ -7,7 +7,7 @@ default, so old agents keep loading.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 MAX_SIDE = 4096  # px: the largest camera side anything builds or a checkpoint may claim
@@ -118,7 +118,7 @@ class CameraConfig:
 
     def with_source(self, source: str) -> CameraConfig:
         """The same camera with its flow from ``source``."""
-        return CameraConfig(**{**asdict(self), "source": source})
+        return replace(self, source=source)
 
 
 def _build(kind: type, values: dict[str, Any], where: str) -> Any:

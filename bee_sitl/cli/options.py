@@ -3,8 +3,7 @@ flow-node).
 
 ``--size WxH`` stands for two CameraConfig fields; the defaults are those of the job's config
 dataclass's ``camera`` field (``camera_default``), so none is written twice. A camera node's
-flow is always estimated, so it has no ``--flow-source`` but the estimator's scale and preset
-instead.
+flow is always estimated, so it has no ``--flow-source``.
 """
 
 from __future__ import annotations
@@ -29,9 +28,9 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def add_camera_options(parser: argparse.ArgumentParser, flow_source: bool = True,
                        default: CameraConfig | None = None) -> None:
-    """--size, --log-magnitude, --flow-source, --flow-estimator, with ``default``'s values (the
-    job's ``camera_default``; CameraConfig's if None); ``flow_source=False`` (an estimating
-    camera): --estimator-scale, --dis-preset instead of --flow-source."""
+    """--size, --log-magnitude, --flow-source, --flow-estimator, --estimator-scale,
+    --dis-preset, with ``default``'s values (the job's ``camera_default``; CameraConfig's if
+    None); ``flow_source=False`` (a camera that always estimates): no --flow-source."""
     d = default if default is not None else CameraConfig()
     parser.add_argument("--size", default=f"{d.width}x{d.height}",
                         help=f"camera WIDTHxHEIGHT in pixels (default: {d.width}x{d.height})")
@@ -41,15 +40,14 @@ def add_camera_options(parser: argparse.ArgumentParser, flow_source: bool = True
         parser.add_argument("--flow-source", default=d.source, choices=SOURCES,
                             help="flow from the geometry (exact) or estimated from textured "
                             f"pictures (default: {d.source})")
-    else:
-        parser.add_argument("--estimator-scale", type=_scale, default=d.estimator.scale,
-                            help="estimate on pictures N× the camera's size, pooled down "
-                            f"(default: {d.estimator.scale})")
-        parser.add_argument("--dis-preset", default=d.estimator.preset, choices=DIS_PRESETS,
-                            help=f"DIS's preset (default: {d.estimator.preset})")
+    only = "with --flow-source image: " if flow_source else ""
     parser.add_argument("--flow-estimator", default=d.estimator.method, choices=METHODS,
-                        help=("with --flow-source image: " if flow_source else "") +
-                        f"OpenCV's estimator (default: {d.estimator.method})")
+                        help=f"{only}OpenCV's estimator (default: {d.estimator.method})")
+    parser.add_argument("--estimator-scale", type=_scale, default=d.estimator.scale,
+                        help=f"{only}estimate on pictures N× the camera's size, pooled down "
+                        f"(default: {d.estimator.scale})")
+    parser.add_argument("--dis-preset", default=d.estimator.preset, choices=DIS_PRESETS,
+                        help=f"{only}DIS's preset (default: {d.estimator.preset})")
 
 
 def _scale(text: str) -> int:
@@ -74,6 +72,5 @@ def camera_from_args(args: argparse.Namespace, default: CameraConfig) -> CameraC
     return dataclasses.replace(
         default, width=w, height=h, log_magnitude=args.log_magnitude,
         source=getattr(args, "flow_source", default.source),
-        estimator=dataclasses.replace(d, method=args.flow_estimator,
-                                      scale=getattr(args, "estimator_scale", d.scale),
-                                      preset=getattr(args, "dis_preset", d.preset)))
+        estimator=dataclasses.replace(d, method=args.flow_estimator, scale=args.estimator_scale,
+                                      preset=args.dis_preset))

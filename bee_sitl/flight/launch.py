@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from bee_sitl.camera import CameraConfig
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
 from bee_sitl.flight.config import DEFAULT_HOME, parse_home
 from bee_sitl.frames import DEFAULT_VEHICLE, VEHICLE_OPTION, ZENOH_CONFIG_OPTION
@@ -119,6 +120,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def _camera_args(cam: dict[str, Any]) -> list[str]:
+    """The sim's camera options for a checkpoint's camera (as it stores it): the flow it was
+    trained on, estimated the same way, not the sim's defaults."""
+    c = CameraConfig(**cam)
+    e = c.estimator
+    return (["--size", f"{c.width}x{c.height}"]
+            + (["--log-magnitude"] if c.log_magnitude else [])
+            + ["--flow-source", c.source, "--flow-estimator", e.method,
+               "--estimator-scale", str(e.scale), "--dis-preset", e.preset])
+
+
 def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
     """One closed-loop flight (``bee-sitl sitl`` and ``scripts/sitl.py``); bad input raises
     ValueError before any child starts, the flight's own failures are its exit status."""
@@ -152,14 +164,10 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
                               "--home", ",".join(f"{v:.9g}" for v in args.home),
                               "--start", args.start, "--seed", str(args.seed),
                               "--airframe", env_kwargs(meta)["airframe"], "--vehicle",
-                              args.vehicle, "--size", f"{cam['width']}x{cam['height']}",
+                              args.vehicle,
                               "--wind", ",".join(f"{v:.9g}" for v in args.wind),
                               "--gust", f"{args.gust:.9g}",
-                              "--quiet", *timing, *zcfg["sim"]]
-                             + (["--log-magnitude"] if cam.get("log_magnitude") else [])
-                             + ["--flow-source", cam.get("source", "geometric"),  # as trained
-                                "--flow-estimator",
-                                cam.get("estimator", {}).get("method", "dis")])
+                              "--quiet", *timing, *zcfg["sim"], *_camera_args(cam)])
         recorder = None
         if args.record:
             recorder = children.start([*py, "record", "--out", args.record, "--zenoh-connect",

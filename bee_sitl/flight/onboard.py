@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bee_sitl.camera import CameraConfig
 from bee_sitl.config import option
 from bee_sitl.flight.client import (  # noqa: F401 (re-exported: fly's exit codes)
     EXIT_CONNECT,
@@ -136,7 +137,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     result = FlightResult(outcome="aborted")
     try:
         first = _first_frame(frames, check, link, cfg.link_timeout)  # all checks before take-off
-        _note_source(first, cam.get("source", "geometric"))
+        _note_source(first, CameraConfig(**cam).source)
         frames.put(first)
         link.prepare(height)
         target = task.initial_target()
