@@ -197,8 +197,9 @@ def _texture(v: Fields, data: dict) -> Texture:
         if integer and (isinstance(value, bool) or not isinstance(value, int)):
             v.fail(where, f"must be an integer {lo} .. {hi}, got {value!r}")
         x = v.value(value, where) if not integer else value
-        if not lo <= x <= hi:
-            v.fail(where, f"{x:g} is outside [{lo:g}, {hi:g}]")
+        if not lo <= x <= hi:  # integers in full (a seed's bound is 2147483647, not 2.1e9)
+            n = str if integer else "{:g}".format
+            v.fail(where, f"{n(x)} is outside [{n(lo)}, {n(hi)}]")
         values[name] = x
     return Texture(**values)
 
