@@ -22,10 +22,10 @@ choices did (runs 1-9).
 "image")``): agent i starts from the shipped robust agent i and goes on with the robust
 recipe's tunnels, wind and replay for 60 epochs, on image flow, at its learning rate annealed
 to zero; validated (on image flow) every 5th epoch from the 20th. Starting from the
-geometric agents rather than from scratch keeps the cost at a tenth: an image-flow step costs
-about 6× a geometric one (the picture and OpenCV's estimate), and the skills (centring,
-passing columns) carry over; what changes is the input's noise (README "Flying on flow from
-pictures").
+geometric agents rather than from scratch takes 60 epochs instead of 130, at a step that costs
+about 5× a geometric one (800 against 4,170 env steps/s: the picture and OpenCV's estimate);
+the skills (centring, passing columns) carry over, what changes is the input (README "Flying
+on flow from pictures").
 """
 
 from __future__ import annotations
