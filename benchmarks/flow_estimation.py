@@ -47,7 +47,12 @@ REL_FLOOR = 0.1  # rad/s: relative EPE only where |truth| / f exceeds it
 DEPTH_JUMP = 0.2  # neighbours' planar depths this far apart (relative) make an edge
 REGIONS = ("all", "floor", "walls", "columns", "edges")
 BINS = {"epe": (-3.0, 4.0, 2800), "rel": (-4.0, 2.0, 2400), "ang": (0.0, 180.0, 3600)}
-ESTIMATORS = (("dis", "ultrafast"), ("dis", "fast"), ("dis", "medium"), ("farneback", "ultrafast"))
+OPENCV = {"patch_stride": 0, "iterations": 0}  # a DIS preset exactly as OpenCV makes it
+DEFAULT = "dis ultrafast, stride 5, 16 it (default)"  # EstimatorConfig()'s
+ESTIMATORS = ((DEFAULT, {}), ("dis ultrafast", {"preset": "ultrafast", **OPENCV}),
+              ("dis fast", {"preset": "fast", **OPENCV}),
+              ("dis medium", {"preset": "medium", **OPENCV}),
+              ("farneback", {"method": "farneback"}))
 IDEAL = "ideal: exact displacement over the period, derotated"
 CONTRASTS = (0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
 
@@ -180,17 +185,17 @@ class Stats:
         return out
 
 
-def camera_config(scale: int, method: str = "dis", preset: str = "ultrafast",
-                  derotate: bool = True) -> Any:
+def camera_config(scale: int, derotate: bool = True, **estimator: Any) -> Any:
+    """An image camera with ``estimator``'s fields over EstimatorConfig's defaults."""
     from bee_sitl.camera import CameraConfig
 
-    return CameraConfig(source="image", estimator={"scale": scale, "method": method,
-                                                   "preset": preset, "derotate": derotate})
+    return CameraConfig(source="image", estimator={"scale": scale, "derotate": derotate,
+                                                   **estimator})
 
 
-def label(scale: int, method: str, preset: str) -> str:
+def label(scale: int, name: str) -> str:
     size = "80x60" if scale == 1 else f"{80 * scale}x{60 * scale}>80x60"
-    return f"{size} {method}" + (f" {preset}" if method == "dis" else "")
+    return f"{size} {name}"
 
 
 def pictures(fl: Flight, scale: int, ks: np.ndarray | None = None,
@@ -269,14 +274,14 @@ def throughput(fl: Flight, seconds: float) -> dict[str, float]:
             lambda i, cam=cam: cam.picture(fl.tunnel, fl.pos[i % T], fl.R[i % T], rng), seconds)
     for scale in (1, 4):
         pics = pictures(fl, scale)
-        for m, p in ESTIMATORS:
-            est = FlowEstimator(camera_config(scale, m, p))
-            out[f"flows/s {label(scale, m, p)}"] = best_rate(
+        for name, e in ESTIMATORS:
+            est = FlowEstimator(camera_config(scale, **e))
+            out[f"flows/s {label(scale, name)}"] = best_rate(
                 lambda i, est=est, pics=pics: est.flow(pics[i % (T - 1)], pics[i % (T - 1) + 1],
                                                        DT, fl.rates[i % (T - 1) + 1]), seconds / 2)
     actions = np.random.default_rng(0).uniform(-1, 1, (4096, 2)).astype(np.float32)
-    cams = [(label(1, m, p), {"source": "image", "estimator": {"method": m, "preset": p}})
-            for m, p in ESTIMATORS] + [("geometric flow", {"source": "geometric"})]
+    cams = [(label(1, name), {"source": "image", "estimator": e}) for name, e in ESTIMATORS]
+    cams.append(("geometric flow", {"source": "geometric"}))
     for name, camera in cams:
         env = BeeTunnelEnv(camera=camera)
         env.reset(seed=0)
@@ -306,7 +311,7 @@ def figures(flights: list[Flight], sweep: dict[str, dict[str, float]], folder: P
     axes[0].set_title(f"picture, tunnel {fl.tunnel.name}, step {k}")
     top = np.percentile(np.hypot(*g), 99) / est.pinhole.f
     for ax, flow, title in ((axes[1], g, "geometric flow (truth)"),
-                            (axes[2], e, "estimated: DIS ultrafast, derotated")):
+                            (axes[2], e, "estimated: the default DIS, derotated")):
         draw_flow(ax, flow, est.pinhole.f)
         ax.images[0].set_clim(0, top)
         ax.set_title(title)
@@ -321,7 +326,7 @@ def figures(flights: list[Flight], sweep: dict[str, dict[str, float]], folder: P
                              ("solid_zeroed", "^:", "non-sky pixels zeroed")):
         ax.plot(c, [100 * v[key] for v in sweep.values()], style, label=name)
     ax.set(xlabel="texture contrast", ylabel="relative EPE; share zeroed [%]", yscale="log",
-           title="80x60, DIS ultrafast: error against texture contrast")
+           title="80x60, default DIS: error against texture contrast")
     ax.grid(alpha=0.3, which="both")
     ax.legend()
     save(fig, folder / "flow_error_contrast.png")
@@ -365,21 +370,21 @@ def main() -> None:
     acc: dict[str, dict[str, Any]] = {}
     for scale, ests, stride in ((1, ESTIMATORS, 6 if q else 1),
                                 (4, ESTIMATORS[::2] if q else ESTIMATORS, 16 if q else 3)):
-        configs = [(label(scale, m, p), camera_config(scale, m, p)) for m, p in ests]
+        configs = [(label(scale, name), camera_config(scale, **e)) for name, e in ests]
         if scale == 1:
-            configs.append(("80x60 dis ultrafast, not derotated", camera_config(1, derotate=False)))
+            configs.append(("80x60 default, not derotated", camera_config(1, derotate=False)))
         acc.update({k: s.summary() for k, s in replay(flights, scale, configs, stride).items()})
         print(f"scale {scale}: every {stride} pair(s) ({time.perf_counter() - t0:.0f} s)")
     print(tables(acc))
     sweep = contrast_sweep(flights, CONTRASTS[::2] if q else CONTRASTS, 8 if q else 2)
-    print("\nrelative EPE against texture contrast (80x60, DIS ultrafast, all non-sky)\n\n"
+    print("\nrelative EPE against texture contrast (80x60, default DIS, all non-sky)\n\n"
           "| contrast | median | p90 | non-sky zeroed |\n|---:|---:|---:|---:|")
     for c, v in sweep.items():
         print(f"| {c} | {100 * v['rel_median']:.0f} % | {100 * v['rel_p90']:.0f} % "
               f"| {100 * v['solid_zeroed']:.1f} % |")
     figures(flights, sweep, args.figures)
     rates = throughput(flights[0], 0.25 if q else 1.0)
-    targets = {"pictures/s 80x60 supersample 1": 5000, "env steps/s 80x60 dis ultrafast": 1000}
+    targets = {"pictures/s 80x60 supersample 1": 5000, f"env steps/s {label(1, DEFAULT)}": 1000}
     print("\nthroughput, one core, best of 3\n\n| what | per second | target |\n|---|---:|---|")
     for k, v in rates.items():
         t = targets.get(k, 1000 if k.startswith("env steps/s 80x60") else None)

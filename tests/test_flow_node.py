@@ -9,10 +9,10 @@ subscriber reads what the node publishes. Expectations:
   picture k + 1: the first picture has none before it), shape 3x60x80, source "camera";
 - the flow: exactly what ``FlowEstimator`` gives on the same pictures (the node must not change
   them, their timing or the rates), and close to the *geometric* flow of the same poses. Measured
-  on these trajectories: median end-point error 2.0 px/s straight, 2.1 px/s yawing at 0.5 rad/s
+  on these trajectories: median end-point error 1.8 px/s straight, 2.0 px/s yawing at 0.5 rad/s
   once derotated, against a median geometric |flow| of 17-18 px/s; the bound is 25% of that
   median |flow| (about 4.2 px/s), so a wrong dt (2×: 13-15 px/s), frames taken in the wrong
-  order or a missing derotation (18.3 px/s) all fail;
+  order or a missing derotation (18.5 px/s) all fail;
 - derotation: ATTITUDE from a pymavlink sender on UDP makes the yawing flow rotation-free;
   without ``--mavlink`` the same pictures give flow far from the geometric.
 """

@@ -174,6 +174,8 @@ def test_the_noise_window_wraps_round_the_bank() -> None:
                           picture={"supersample": 2}), "too large"),
     (lambda: CameraConfig(source="image", angular=True), "set estimator.derotate = false"),
     (lambda: EstimatorConfig(method="lk"), "flow estimator 'lk': choose one of"),
+    (lambda: EstimatorConfig(patch_stride=9), "estimator.patch_stride = 9: must be in [0, 8]"),
+    (lambda: EstimatorConfig(iterations=2.5), "estimator.iterations: must be an integer"),
 ])
 def test_bad_picture_and_estimator_config_is_one_line(make, expected: str) -> None:
     with pytest.raises(ValueError) as err:
@@ -253,6 +255,33 @@ def test_sky_away_from_any_edge_has_zero_flow() -> None:
     assert inner.sum() > 700
     assert np.all(flow[:, inner] == 0.0)
     assert np.median(np.abs(flow[0][~sky])) > 0.5 * F * r  # the walls' flow is measured
+
+
+def test_dis_takes_the_stride_and_iterations_or_keeps_the_presets() -> None:
+    ours = FlowEstimator(CameraConfig(source="image"))._dis
+    assert (ours.getPatchStride(), ours.getGradientDescentIterations()) == (5, 16)
+    medium = FlowEstimator(CameraConfig(source="image", estimator={
+        "preset": "medium", "patch_stride": 0, "iterations": 0}))._dis
+    assert (medium.getPatchStride(), medium.getGradientDescentIterations()) == (3, 25)
+
+
+@pytest.mark.parametrize(("scale", "step", "dark"), [
+    # scale 1: a pixel checker of levels 100 and 100 + step; a 5×5 window holds 13 of one
+    # and 12 of the other, variance (13·12/25²)·step²: step 10 gives std 4.996 (< 5: no
+    # texture), step 11 gives 5.50
+    (1, 10, True), (1, 11, False),
+    # scale 2: the window is 5×5 camera px, 10×10 picture px, 50 of each level, variance
+    # step²/4: step 10 gives exactly 5.00 (not below 5: texture), step 9 gives 4.5
+    (2, 10, False), (2, 9, True),
+])
+def test_the_textureless_rule_on_a_checker(scale: int, step: int, dark: bool) -> None:
+    cfg = CameraConfig(source="image", estimator={"scale": scale})
+    y, x = np.mgrid[:H * scale, :W * scale]
+    picture = (100 + step * ((x + y) % 2)).astype(np.uint8)
+    picture[:, : W * scale // 2] = 100  # the left half flat: never any texture
+    got = FlowEstimator(cfg).textureless(picture).reshape(H, W)
+    assert got[:, : W // 2 - 2].all()  # windows wholly on the flat half
+    assert (got[:, W // 2 + 2:] == dark).all()  # wholly on the checker, edges reflected
 
 
 def test_a_blank_tunnel_gives_no_flow() -> None:

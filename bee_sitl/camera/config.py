@@ -50,6 +50,12 @@ class EstimatorConfig:
     ``derotate`` subtracts the rotational flow of the gyro's body rates. Pixels whose local
     contrast (the picture's std over 5×5 px) is below ``min_texture`` grey levels carry no
     flow information (the sky): their flow is 0, as the geometric camera gives the sky.
+
+    DIS: OpenCV's ``preset`` sets the pyramid and the refinement; ``patch_stride`` and
+    ``iterations`` (gradient-descent steps a patch) override the preset's (0 keeps it:
+    ultrafast 4 and 12, fast 4 and 16, medium 3 and 25). The defaults, stride 5 with 16
+    iterations on ultrafast, are about as accurate as ultrafast's own at 80×60 and cheaper:
+    what lets image flow train at a useful rate (README, ``benchmarks/flow_estimation.py``).
     """
 
     method: str = "dis"
@@ -57,6 +63,8 @@ class EstimatorConfig:
     scale: int = 1
     derotate: bool = True
     min_texture: float = 5.0
+    patch_stride: int = 5  # px between DIS patches (8 px wide); 0: the preset's
+    iterations: int = 16  # DIS gradient-descent iterations a patch; 0: the preset's
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -65,6 +73,8 @@ class EstimatorConfig:
             raise ValueError(f"DIS preset {self.preset!r}: choose one of {DIS_PRESETS}")
         _check_range("estimator.scale", self.scale, 1, 8, integer=True)
         _check_range("estimator.min_texture", self.min_texture, 0.0, 255.0)
+        _check_range("estimator.patch_stride", self.patch_stride, 0, 8, integer=True)
+        _check_range("estimator.iterations", self.iterations, 0, 200, integer=True)
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,11 @@ the geometric flow of the same instant is), over the period between them, in px/
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from .config import CameraConfig
-from .geometric import R_BODY_FROM_CAM, Pinhole, rotational_flow
+from .geometric import R_BODY_FROM_CAM, Pinhole, _rotation
 
 _PRESETS = {"ultrafast": 0, "fast": 1, "medium": 2}  # cv2.DISOPTICAL_FLOW_PRESET_*
 TEXTURE_WINDOW = 5  # camera px: the local-contrast window of the textureless rule
@@ -41,8 +42,13 @@ class FlowEstimator:
         self.pinhole = Pinhole(config.width, config.height, config.fov_deg)
         if est.method == "dis":
             self._dis = cv2.DISOpticalFlow_create(_PRESETS[est.preset])
+            if est.patch_stride:
+                self._dis.setPatchStride(est.patch_stride)
+            if est.iterations:
+                self._dis.setGradientDescentIterations(est.iterations)
         else:
             self._dis = None
+        self._no_rates = np.zeros(3)
 
     def displacement(self, prev: np.ndarray, cur: np.ndarray) -> np.ndarray:
         """(h, w, 2) float32: where each pixel of ``cur`` was in ``prev`` (px, picture size)."""
@@ -54,32 +60,85 @@ class FlowEstimator:
              body_rates: np.ndarray | None) -> np.ndarray:
         """(2, H·W) px/s on the camera's pixels. ``body_rates``: FRD rad/s over the period
         (None: no derotation, the rotation stays in the flow)."""
-        H, W = self.pinhole.shape
-        s = self.scale
         d = self.displacement(prev, cur)
-        if s > 1:
-            d = d.reshape(H, s, W, s, 2).mean(axis=(1, 3)) / s
-        flow = np.empty((2, H * W))
-        flow[0] = d[..., 0].ravel()
-        flow[1] = d[..., 1].ravel()
-        flow *= -1.0 / dt  # the motion is from where a pixel was to where it is
-        if body_rates is not None and self.config.estimator.derotate:
-            w_cam = R_BODY_FROM_CAM.T @ np.asarray(body_rates, dtype=np.float64)
-            rotational_flow(self.pinhole.u, self.pinhole.v, self.pinhole.f, w_cam, flow)
-        flow[:, self.textureless(cur)] = 0.0
+        derotate = body_rates is not None and self.config.estimator.derotate
+        w_cam = (R_BODY_FROM_CAM.T @ np.asarray(body_rates, dtype=np.float64) if derotate
+                 else self._no_rates)
+        flow = np.empty((2, self.pinhole.u.size))
+        pin = self.pinhole
+        _finish(d, self.scale, pin.shape[1], -1.0 / dt, derotate, pin.u, pin.v, pin.f, w_cam,
+                self.textureless(cur), flow)
         return flow
 
     def textureless(self, picture: np.ndarray) -> np.ndarray:
-        """(H·W,) bool: camera pixels whose picture has too little contrast to measure."""
+        """(H·W,) bool: camera pixels whose picture has too little contrast to measure.
+
+        In exact integers: the sums of grey levels and of their squares over the window, from
+        integral images of the picture (each camera pixel's s×s block summed first), padded
+        by reflection at the edges as OpenCV's BORDER_REFLECT does."""
         cv2 = self._cv2
         H, W = self.pinhole.shape
-        s = self.scale
-        img = picture.astype(np.float32)
-        sq = img * img
-        if s > 1:  # the window is the camera's pixels: a picture's s×s blocks' moments
-            img = img.reshape(H, s, W, s).mean(axis=(1, 3))
-            sq = sq.reshape(H, s, W, s).mean(axis=(1, 3))
-        k = (TEXTURE_WINDOW, TEXTURE_WINDOW)
-        mean = cv2.blur(img, k, borderType=cv2.BORDER_REFLECT)
-        var = cv2.blur(sq, k, borderType=cv2.BORDER_REFLECT) - mean * mean
-        return (var < self.config.estimator.min_texture ** 2).ravel()
+        s, r = self.scale, TEXTURE_WINDOW // 2
+        if s == 1:
+            padded = cv2.copyMakeBorder(picture, r, r, r, r, cv2.BORDER_REFLECT)
+            total, squares = cv2.integral2(padded, sdepth=cv2.CV_32S, sqdepth=cv2.CV_64F)
+        else:
+            g = picture.astype(np.int64).reshape(H, s, W, s)
+            total, squares = (_integral(np.pad(b.sum(axis=(1, 3)), r, mode="symmetric"))
+                              for b in (g, g * g))
+        n = TEXTURE_WINDOW ** 2 * s * s
+        dark = np.empty(H * W, dtype=np.bool_)
+        _below(total, squares, H, W, TEXTURE_WINDOW, n,
+               (n * self.config.estimator.min_texture) ** 2, dark)
+        return dark
+
+
+def _integral(a: np.ndarray) -> np.ndarray:
+    """cv2.integral's layout: a row and a column of zeros, then the running 2-D sums."""
+    out = np.zeros((a.shape[0] + 1, a.shape[1] + 1), dtype=a.dtype)
+    out[1:, 1:] = a.cumsum(axis=0).cumsum(axis=1)
+    return out
+
+
+@nb.njit(cache=True)
+def _below(total, squares, H, W, d, n, limit, dark):
+    """Each d×d window's n²·variance (n·Σx² − (Σx)², from integral images) below ``limit``."""
+    for y in range(H):
+        for x in range(W):
+            a1 = np.int64(total[y + d, x + d] - total[y, x + d] - total[y + d, x] + total[y, x])
+            a2 = (squares[y + d, x + d] - squares[y, x + d] - squares[y + d, x]
+                  + squares[y, x])
+            dark[y * W + x] = n * a2 - a1 * a1 < limit
+
+
+@nb.njit(cache=True)
+def _finish(d, s, w, gain, derotate, us, vs, f, w_cam, dark, flow):
+    """Displacements (picture px, newer → older) to flow on the (·, w) camera pixels (px/s):
+    pooled over s×s blocks, times ``gain`` (−1/dt), derotated, 0 where textureless."""
+    for y in range(us.shape[0] // w):
+        for x in range(w):
+            k = y * w + x
+            if dark[k]:
+                flow[0, k] = 0.0
+                flow[1, k] = 0.0
+                continue
+            if s == 1:
+                du = np.float64(d[y, x, 0])
+                dv = np.float64(d[y, x, 1])
+            else:
+                du = 0.0
+                dv = 0.0
+                for j in range(y * s, y * s + s):
+                    for i in range(x * s, x * s + s):
+                        du += d[j, i, 0]
+                        dv += d[j, i, 1]
+                du /= s * s * s
+                dv /= s * s * s
+            fu = du * gain
+            fv = dv * gain
+            if derotate:
+                ru, rv = _rotation(us[k], vs[k], f, w_cam)
+                fu -= ru
+                fv -= rv
+            flow[0, k] = fu
+            flow[1, k] = fv

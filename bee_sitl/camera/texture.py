@@ -93,15 +93,28 @@ def _sample(flat, start, m, x, y):
 
 @nb.njit(cache=True, error_model="numpy")
 def shade(ox, oy, oz, dxs, dys, dzs, rng, hit, segments, ellipses, ell_top, flat, starts,
-          sizes, halves, texel, period, phase, pixel_angle, light, sky, out):
-    """Radiance of every ray's hit: albedo from the texture × (ambient + diffuse); sky flat."""
+          sizes, halves, texel, period, phase, pixel_angle, light, sky, out, st, level):
+    """Radiance of every ray's hit: albedo from the texture × (ambient + diffuse); sky flat.
+
+    Two passes over the rays: the geometry first (surface coordinates, mip level, light, into
+    ``out`` and the scratch ``st`` (2, n) and ``level`` (2, n)), then the texture lookups. Each
+    pass's iterations are short and independent, so the processor overlaps them; one loop
+    doing both waits on a long chain of dependent steps a pixel (slower, the same result).
+    """
     nlev = sizes.shape[0]
     nseg = segments.shape[0]
     inv_texel = 1.0 / texel
+    along = np.empty((nseg, 2))  # each wall's unit direction, once a picture
+    for i in range(nseg):
+        ex = segments[i, 2] - segments[i, 0]
+        ey = segments[i, 3] - segments[i, 1]
+        il = 1.0 / math.sqrt(ex * ex + ey * ey)
+        along[i, 0] = ex * il
+        along[i, 1] = ey * il
     for k in range(dxs.shape[0]):
         code = hit[k]
         if code == SKY:
-            out[k] = sky
+            level[0, k] = -1.0
             continue
         r = rng[k]
         px = ox + r * dxs[k]
@@ -111,11 +124,8 @@ def shade(ox, oy, oz, dxs, dys, dzs, rng, hit, segments, ellipses, ell_top, flat
             s, t, nx, ny, nz = px, py, 0.0, 0.0, -1.0
         elif code - 1 < nseg:
             i = code - 1
-            ex = segments[i, 2] - segments[i, 0]
-            ey = segments[i, 3] - segments[i, 1]
-            il = 1.0 / math.sqrt(ex * ex + ey * ey)
-            ex *= il
-            ey *= il
+            ex = along[i, 0]
+            ey = along[i, 1]
             s = (px - segments[i, 0]) * ex + (py - segments[i, 1]) * ey
             t = -pz
             nx, ny, nz = -ey, ex, 0.0
@@ -151,12 +161,22 @@ def shade(ox, oy, oz, dxs, dys, dzs, rng, hit, segments, ellipses, ell_top, flat
         if lam > nlev - 1:
             lam = nlev - 1.0
         l0 = int(lam)
-        l1 = min(l0 + 1, nlev - 1)
-        w = lam - l0
-        sc0 = inv_texel * halves[l0]
-        sc1 = inv_texel * halves[l1]
-        a = _sample(flat, starts[l0], sizes[l0], s * sc0, t * sc0)
-        b = _sample(flat, starts[l1], sizes[l1], s * sc1, t * sc1)
-        albedo = a * (1.0 - w) + b * w
-        diffuse = abs(nx * light[0] + ny * light[1] + nz * light[2])
-        out[k] = albedo * (AMBIENT + (1.0 - AMBIENT) * diffuse)
+        sc = inv_texel * halves[l0]
+        st[0, k] = s * sc
+        st[1, k] = t * sc
+        level[0, k] = l0
+        level[1, k] = lam - l0
+        out[k] = AMBIENT + (1.0 - AMBIENT) * abs(nx * light[0] + ny * light[1] + nz * light[2])
+    top = nlev - 1
+    for k in range(dxs.shape[0]):
+        if level[0, k] < 0.0:
+            out[k] = sky
+            continue
+        l0 = int(level[0, k])
+        x = st[0, k]
+        y = st[1, k]
+        a = _sample(flat, starts[l0], sizes[l0], x, y)
+        # the next level's texels are twice the size: halving the coordinates is exact
+        b = _sample(flat, starts[l0 + 1], sizes[l0 + 1], 0.5 * x, 0.5 * y) if l0 < top else a
+        w = level[1, k]
+        out[k] = (a * (1.0 - w) + b * w) * out[k]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from typing import Any
 
 from bee_sitl.camera import SOURCES, CameraConfig, EstimatorConfig
 from bee_sitl.camera.config import DIS_PRESETS, METHODS
@@ -29,8 +30,9 @@ def parse_size(text: str) -> tuple[int, int]:
 def add_camera_options(parser: argparse.ArgumentParser, flow_source: bool = True,
                        default: CameraConfig | None = None) -> None:
     """--size, --log-magnitude, --flow-source, --flow-estimator, --estimator-scale,
-    --dis-preset, with ``default``'s values (the job's ``camera_default``; CameraConfig's if
-    None); ``flow_source=False`` (a camera that always estimates): no --flow-source."""
+    --dis-preset, --dis-stride, --dis-iterations, with ``default``'s values (the job's
+    ``camera_default``; CameraConfig's if None); ``flow_source=False`` (a camera that always
+    estimates): no --flow-source."""
     d = default if default is not None else CameraConfig()
     parser.add_argument("--size", default=f"{d.width}x{d.height}",
                         help=f"camera WIDTHxHEIGHT in pixels (default: {d.width}x{d.height})")
@@ -48,6 +50,28 @@ def add_camera_options(parser: argparse.ArgumentParser, flow_source: bool = True
                         f"(default: {d.estimator.scale})")
     parser.add_argument("--dis-preset", default=d.estimator.preset, choices=DIS_PRESETS,
                         help=f"{only}DIS's preset (default: {d.estimator.preset})")
+    parser.add_argument("--dis-stride", type=_whole("--dis-stride", "patch_stride"),
+                        default=d.estimator.patch_stride,
+                        help=f"{only}px between DIS's patches, 0: the preset's "
+                        f"(default: {d.estimator.patch_stride})")
+    parser.add_argument("--dis-iterations", type=_whole("--dis-iterations", "iterations"),
+                        default=d.estimator.iterations,
+                        help=f"{only}DIS's gradient-descent iterations a patch, 0: the "
+                        f"preset's (default: {d.estimator.iterations})")
+
+
+def _whole(flag: str, field: str) -> Any:
+    """An argparse type: a whole number EstimatorConfig takes for ``field``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: a whole number") from None
+        try:
+            return getattr(EstimatorConfig(**{field: value}), field)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: {e}") from None
+    return parse
 
 
 def _scale(text: str) -> int:
@@ -73,4 +97,5 @@ def camera_from_args(args: argparse.Namespace, default: CameraConfig) -> CameraC
         default, width=w, height=h, log_magnitude=args.log_magnitude,
         source=getattr(args, "flow_source", default.source),
         estimator=dataclasses.replace(d, method=args.flow_estimator, scale=args.estimator_scale,
-                                      preset=args.dis_preset))
+                                      preset=args.dis_preset, patch_stride=args.dis_stride,
+                                      iterations=args.dis_iterations))

@@ -128,7 +128,8 @@ def _camera_args(cam: dict[str, Any]) -> list[str]:
     return (["--size", f"{c.width}x{c.height}"]
             + (["--log-magnitude"] if c.log_magnitude else [])
             + ["--flow-source", c.source, "--flow-estimator", e.method,
-               "--estimator-scale", str(e.scale), "--dis-preset", e.preset])
+               "--estimator-scale", str(e.scale), "--dis-preset", e.preset,
+               "--dis-stride", str(e.patch_stride), "--dis-iterations", str(e.iterations)])
 
 
 def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:

@@ -23,8 +23,8 @@ choices did (runs 1-9).
 recipe's tunnels, wind and replay for 60 epochs, on image flow, at its learning rate annealed
 to zero; validated (on image flow) every 5th epoch from the 20th. Starting from the
 geometric agents rather than from scratch takes 60 epochs instead of 130, at a step that costs
-about 5× a geometric one (800 against 4,170 env steps/s: the picture and OpenCV's estimate);
-the skills (centring, passing columns) carry over, what changes is the input (README "Flying
+several geometric ones (the picture and OpenCV's estimate; README "Throughput, one core"); the
+skills (centring, passing columns) carry over, what changes is the input (README "Flying
 on flow from pictures").
 """
 
