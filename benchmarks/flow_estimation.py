@@ -387,7 +387,7 @@ def main() -> None:
     targets = {"pictures/s 80x60 supersample 1": 5000, f"env steps/s {label(1, DEFAULT)}": 1000}
     print("\nthroughput, one core, best of 3\n\n| what | per second | target |\n|---|---:|---|")
     for k, v in rates.items():
-        t = targets.get(k, 1000 if k.startswith("env steps/s 80x60") else None)
+        t = targets.get(k)  # the targets are the default estimator's
         verdict = "" if t is None else f">= {t:,}: {'target met' if v >= t else 'not met'}"
         print(f"| {k} | {v:,.0f} | {verdict} |")
     from bee_sitl.jsonfile import write_json
