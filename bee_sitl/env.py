@@ -93,8 +93,7 @@ class BeeTunnelEnv(gym.Env):
         self.spawn = spawn
         self.generated = generated
         self.generator_options = dict(generator_options or {})
-        self.camera_config = camera if isinstance(camera, CameraConfig) \
-            else CameraConfig(**(camera or {}))
+        self.camera_config = CameraConfig.coerce(camera)
         self.frame_stack = frame_stack
         self.task = task if isinstance(task, Task) else Task(**(task or {}))
         self.render_mode = render_mode

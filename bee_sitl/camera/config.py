@@ -126,6 +126,12 @@ class CameraConfig:
         s = self.estimator.scale
         return self.width * s, self.height * s
 
+    @classmethod
+    def coerce(cls, value: CameraConfig | dict[str, Any] | None) -> CameraConfig:
+        """A camera given as a config, as stored (a checkpoint's dict, a ``gym.make`` option)
+        or None (the default camera)."""
+        return value if isinstance(value, CameraConfig) else cls(**(value or {}))
+
     def with_source(self, source: str) -> CameraConfig:
         """The same camera with its flow from ``source``."""
         return replace(self, source=source)
@@ -143,7 +149,7 @@ def _build(kind: type, values: dict[str, Any], where: str) -> Any:
 def _check_range(name: str, value: Any, lo: float, hi: float, integer: bool = False) -> None:
     if isinstance(value, bool) or not isinstance(value, int | float) or \
             (integer and not isinstance(value, int)):
-        raise ValueError(f"camera {name}: must be {'an integer' if integer else 'a number'}, "
-                         f"got {value!r}")
+        kind = f"an integer in [{lo:g}, {hi:g}]" if integer else "a number"
+        raise ValueError(f"camera {name}: must be {kind}, got {value!r}")
     if not lo <= value <= hi:
         raise ValueError(f"camera {name} = {value}: must be in [{lo:g}, {hi:g}]")

@@ -45,7 +45,8 @@ def add_camera_options(parser: argparse.ArgumentParser, flow_source: bool = True
     only = "with --flow-source image: " if flow_source else ""
     parser.add_argument("--flow-estimator", default=d.estimator.method, choices=METHODS,
                         help=f"{only}OpenCV's estimator (default: {d.estimator.method})")
-    parser.add_argument("--estimator-scale", type=_scale, default=d.estimator.scale,
+    parser.add_argument("--estimator-scale", type=_whole("--estimator-scale", "scale"),
+                        default=d.estimator.scale,
                         help=f"{only}estimate on pictures N× the camera's size, pooled down "
                         f"(default: {d.estimator.scale})")
     parser.add_argument("--dis-preset", default=d.estimator.preset, choices=DIS_PRESETS,
@@ -61,25 +62,18 @@ def add_camera_options(parser: argparse.ArgumentParser, flow_source: bool = True
 
 
 def _whole(flag: str, field: str) -> Any:
-    """An argparse type: a whole number EstimatorConfig takes for ``field``."""
+    """An argparse type: a whole number EstimatorConfig takes for ``field``; what it does not
+    take, EstimatorConfig's own check says (the field's bounds), after the flag."""
     def parse(text: str) -> int:
         try:
-            value = int(text)
+            value: Any = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} {text!r}: a whole number") from None
+            value = text  # not a number: EstimatorConfig says what it wants
         try:
             return getattr(EstimatorConfig(**{field: value}), field)
         except ValueError as e:
             raise argparse.ArgumentTypeError(f"{flag} {text!r}: {e}") from None
     return parse
-
-
-def _scale(text: str) -> int:
-    try:
-        return EstimatorConfig(scale=int(text)).scale
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--estimator-scale {text!r}: a whole number in "
-                                         "[1, 8]") from None
 
 
 def camera_default(config_class: type) -> CameraConfig:

@@ -94,8 +94,7 @@ def load_law(spec: str | Path, camera: CameraConfig | dict[str, Any] | None = No
     """The law a spec names, in eval mode, for this camera (default: the paper's)."""
     name, params = parse_law(spec)
     cls, pcls = LAWS[name]
-    cam = camera if isinstance(camera, CameraConfig) or camera is None \
-        else CameraConfig(**camera)
+    cam = None if camera is None else CameraConfig.coerce(camera)
     return cls(pcls(**params), cam, task).eval()
 
 

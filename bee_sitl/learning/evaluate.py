@@ -284,7 +284,7 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     wind = Wind.from_options(cfg.wind, cfg.gust)
     kwargs = {**checkpoint_env(meta), "wind": wind}
     if cfg.flow_source:  # the same camera, its flow from elsewhere
-        kwargs["camera"] = _camera(kwargs).with_source(cfg.flow_source)
+        kwargs["camera"] = CameraConfig.coerce(kwargs["camera"]).with_source(cfg.flow_source)
     jobs = cfg.jobs or min(os.cpu_count() or 1, math.ceil(episodes * len(names) / BATCH))
     with bar(episodes * len(names), "eval", "ep", leave=False) as b:
         if jobs > 1:
@@ -300,7 +300,7 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     else:
         summary, extra = summarise(eps), {}
     result = {"policy": str(policy), "spawn": spawn, "seed": seed, "episodes_per_tunnel": episodes,
-              "flow_source": _camera(kwargs).source,
+              "flow_source": CameraConfig.coerce(kwargs["camera"]).source,
               "wind": (wind or Wind()).to_dict(), "summary": summary, **extra}
     if cfg.out:
         write_eval(Path(cfg.out), result, eps)
@@ -327,8 +327,3 @@ def write_eval(out: Path, result: dict[str, Any], eps: list[Episode]) -> None:
             f"{tunnel.name}: {len(mine)} test episodes, {100 * s['success_rate']:.0f}% success")
         plots.save(fig, out / f"trajectories_{tunnel.name}.png")
 
-
-def _camera(env_kwargs: dict[str, Any]) -> CameraConfig:
-    """The camera of a checkpoint's env options (a dict as stored, or a config)."""
-    cam = env_kwargs["camera"]
-    return cam if isinstance(cam, CameraConfig) else CameraConfig(**cam)
