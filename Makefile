@@ -7,6 +7,8 @@ BIN     := $(VENV)/bin
 TORCH   ?= torch==2.13.0
 MAVPROXY ?= MAVProxy==1.8.75 pyserial==3.5
 STAMP   := $(VENV)/.installed
+RAY     ?= ray==2.61.0
+CLUSTER_STAMP := $(VENV)/.installed-cluster
 
 .PHONY: setup demo test test-fast lint bench clean
 
@@ -24,6 +26,18 @@ $(STAMP): $(BIN)/python pyproject.toml Makefile
 
 setup: $(STAMP)
 
+# The [cluster] extra (Ray), pinned as torch is. Local `make test` stays light (the Ray tests
+# skip without it); CI (CI=true) installs it, and there the Ray tests fail if ray is missing.
+$(CLUSTER_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e ".[cluster]" "$(RAY)"
+	touch $(CLUSTER_STAMP)
+
+ifeq ($(CI),true)
+TEST_DEPS := $(STAMP) $(CLUSTER_STAMP)
+else
+TEST_DEPS := $(STAMP)
+endif
+
 demo: $(STAMP)
 	mkdir -p figures
 	$(BIN)/bee-sitl render --tunnel basic --pose -3,0.4,-1.5,0 --velocity 1.5,0.3,0 \
@@ -32,7 +46,7 @@ demo: $(STAMP)
 	$(BIN)/python scripts/sitl.py --tunnel three --record runs/demo.mcap --out figures
 	$(BIN)/bee-sitl analyse runs/demo.mcap --out figures
 
-test: $(STAMP)
+test: $(TEST_DEPS)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 

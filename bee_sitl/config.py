@@ -21,17 +21,18 @@ T = TypeVar("T")
 def option(help: str, *, flag: str | None = None, parse: Callable[[str], Any] | None = None,
            choices: Sequence[str] | None = None, minimum: float | None = None,
            positive: bool = False, required: bool = False, metavar: str | None = None,
-           repeat: bool = False) -> dict[str, Any]:
+           repeat: bool = False, const: Any = None) -> dict[str, Any]:
     """Field metadata for ``dataclasses.field(metadata=...)``.
 
     ``help`` is the option's help (the default is appended from the field); ``flag`` replaces
     ``--field-name``; ``parse`` turns the typed text into the value; ``choices`` limits it;
     ``minimum``/``positive`` are checked with a one-line error; ``required`` makes it
-    mandatory; ``repeat`` collects an option given several times into a tuple.
+    mandatory; ``repeat`` collects an option given several times into a tuple; ``const`` lets
+    the option be given without a value (``--ray`` alone), meaning ``const``.
     """
     return {"cli": {"help": help, "flag": flag, "parse": parse, "choices": choices,
                     "minimum": minimum, "positive": positive, "required": required,
-                    "metavar": metavar, "repeat": repeat}}
+                    "metavar": metavar, "repeat": repeat, "const": const}}
 
 
 def _default(f: dataclasses.Field) -> Any:
@@ -90,6 +91,8 @@ def add_options(parser: argparse.ArgumentParser | Any, cls: type,
                 kw["metavar"] = meta["metavar"]
             if meta["repeat"]:
                 kw["action"] = "append"
+            if meta.get("const") is not None:  # the flag alone means const
+                kw["nargs"], kw["const"] = "?", meta["const"]
             if meta["required"] and not positional:
                 kw["required"] = True
             elif default not in (None, "", ()) and not (isinstance(default, float)
@@ -149,3 +152,21 @@ WIND_OPTION: dict[str, Any] = {
 GUST_OPTION: dict[str, Any] = {
     "help": "peak of gusts in random horizontal directions, m/s (0: none), through JSBSim's "
             "atmosphere", "minimum": 0.0}
+
+
+def parse_ray_address(text: str) -> str:
+    """``--ray``'s value: auto (a running cluster, else a local instance), local (a new local
+    instance) or the HOST:PORT of a cluster's head; one clear line on anything else."""
+    host, _, port = text.rpartition(":")
+    if text in ("auto", "local") or (host and port.isdigit() and 0 < int(port) < 65536):
+        return text
+    raise ValueError(f"--ray {text!r}: expected auto, local or a cluster's HOST:PORT "
+                     "(the head's `ray start --head --port`)")
+
+
+# Ray as the back end of train, sweep and eval (bee_sitl/learning/cluster.py): one help.
+RAY_OPTION: dict[str, Any] = {
+    "help": "run on Ray (pip install bee-sitl[cluster]): --ray alone joins the cluster this "
+            "machine is part of, else starts a local one on 127.0.0.1; --ray HOST:PORT joins "
+            "that head (docs/cluster.md)", "parse": parse_ray_address, "const": "auto",
+    "metavar": "ADDRESS"}

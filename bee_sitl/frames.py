@@ -134,28 +134,77 @@ ZENOH_CONFIG_OPTION: dict[str, Any] = {
     "parse": check_zenoh_config, "metavar": "FILE"}
 
 
+# ``--zenoh-mode``: a peer (the default: the sim listens, the others connect, no router) or a
+# client of a router (``bee-sitl router``, docs/router.md): it listens nowhere, and every
+# message it sends or receives passes the router it connects to.
+ZENOH_MODES = ("peer", "client")
+ZENOH_MODE_OPTION: dict[str, Any] = {
+    "help": "peer, or client of a bee-sitl router at --zenoh-connect (listens nowhere; "
+            "docs/router.md) (default: peer, or the --zenoh-config file's mode)",
+    "choices": ZENOH_MODES}
+
+
+# PROTOCOL/HOST:PORT, then Zenoh's own ?metadata or #config; the protocols Zenoh links over IP
+ENDPOINT = re.compile(r"(tcp|udp|tls|quic|ws)/(\[[0-9A-Fa-f:.]+\]|[^/:\[\]\s?#]+):(\d+)([?#].*)?")
+
+
+def parse_endpoint(text: str) -> str:
+    """A router's endpoint, ``PROTOCOL/HOST:PORT`` with a known port (what vehicles join), that
+    Zenoh's own config accepts; one line saying what is expected otherwise, so a typo fails on
+    the command line, not when a session opens (Zenoh alone takes ``bogus/x`` and port 99999)."""
+    import zenoh
+
+    m = ENDPOINT.fullmatch(text)
+    if m is None or not 1 <= int(m.group(3)) <= 65535:
+        raise ValueError(f"{text!r}: expected PROTOCOL/HOST:PORT with PROTOCOL one of tcp, udp, "
+                         "tls, quic, ws and PORT 1-65535, e.g. tcp/127.0.0.1:7447")
+    try:
+        zenoh.Config().insert_json5("connect/endpoints", json.dumps([text]))
+    except Exception as exc:  # zenoh.ZError
+        raise ValueError(f"{text!r}: not a Zenoh endpoint ({_zenoh_why(exc)}); expected e.g. "
+                         "tcp/127.0.0.1:7447") from None
+    return text
+
+
 def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = None,
-                 config_file: str | None = None) -> Any:
+                 config_file: str | None = None, mode: str | None = None) -> Any:
     """Peer mode, no multicast scouting, explicit loopback endpoints: no router needed.
 
     A peer that connects also listens on a free loopback port, so peers that learn of each
     other through the sim (gossip) connect directly: the recorder hears fly's commands.
+    ``mode`` (``--zenoh-mode``, or ``"router"`` for ``bee-sitl router``) replaces the peer
+    default and the file's mode. A client listens nowhere, whatever ``listen`` says (Zenoh
+    would open a listener for a client that is given one): all it hears comes through the
+    endpoint it connected to, a router or the sim. Clients and routers copy every payload over
+    the link, never through Zenoh's shared-memory shortcut (on by default for payloads over
+    3 KB between processes of one host, a file's setting included): through a router, four
+    vehicles' frames to a busy recorder lost 1-3 % of them with it, none without (a sample's
+    SHM buffer is reclaimed if its reader does not reach it in time, zenoh issue #2628), and
+    these streams promise never to lose a frame.
 
     With ``config_file`` (``--zenoh-config``) the session starts from Zenoh's own file, which
     carries the security (``transport/auth``, ``transport/link/tls``, ``access_control``) and
     may set ``mode``; the command line then overrides only what it owns: the listen and
-    connect endpoints and multicast scouting (off). The mode is the file's (Zenoh's default,
-    peer, if it names none) because Zenoh's ACL can only name the sender of a message it
-    received over a link the sender opened: the example files make fly and record clients
-    of the sim, so everything passes the sim's ACL (docs/frames.md, Securing Zenoh).
+    connect endpoints, multicast scouting (off) and, for clients and routers, shared memory
+    (off). The mode is the file's (Zenoh's default, peer, if it names none; ``mode`` overrides
+    it) because Zenoh's ACL can only name the sender of a message it received over a link the
+    sender opened: the example files make fly and record clients of the sim, so everything
+    passes the sim's ACL (docs/frames.md, Securing Zenoh).
     """
     import zenoh
 
     cfg = zenoh.Config() if config_file is None else load_zenoh_config(config_file)
-    if config_file is None:
-        cfg.insert_json5("mode", '"peer"')
+    if mode is not None or config_file is None:
+        cfg.insert_json5("mode", json.dumps(mode or "peer"))
     cfg.insert_json5("scouting/multicast/enabled", "false")
-    for what, endpoints in (("listen", list(listen or ["tcp/127.0.0.1:0"])),
+    mode = json.loads(cfg.get_json("mode"))
+    if mode in ("client", "router"):
+        cfg.insert_json5("transport/shared_memory/enabled", "false")
+    client = mode == "client"
+    if client and not connect:
+        raise ValueError("a Zenoh client needs --zenoh-connect: the router (or sim) it joins")
+    listen = [] if client else list(listen or ["tcp/127.0.0.1:0"])
+    for what, endpoints in (("listen", listen),
                             ("connect", list(connect or []))):
         try:
             cfg.insert_json5(f"{what}/endpoints", json.dumps(endpoints))

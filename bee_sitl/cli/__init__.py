@@ -37,7 +37,15 @@ def _train(cfg: Any) -> None:
 
 def _eval(cfg: Any) -> None:
     from bee_sitl.learning.evaluate import evaluate_checkpoint, table
+    from bee_sitl.learning.evaluate_many import evaluate_many, is_many
 
+    if is_many(cfg):  # several checkpoints (or --csv): a row per checkpoint and tunnel
+        from bee_sitl.learning.evaluate_many import table as rows_table
+
+        print(rows_table(evaluate_many(cfg)))
+        if cfg.csv:
+            print(f"wrote {cfg.csv}")
+        return
     result, _ = evaluate_checkpoint(cfg)
     print(table(result["summary"]))
     if cfg.out:
@@ -104,6 +112,9 @@ COMMANDS: dict[str, Command] = {
                       "bee_sitl.cli.render:RenderConfig", _render, camera=True),
     "train": Command("train independent PPO agents with the paper's settings",
                      "bee_sitl.learning.train:TrainConfig", _train, camera=True),
+    "sweep": Command("train a grid or list of runs from a TOML, then summarise them",
+                     "bee_sitl.learning.sweep:SweepConfig",
+                     _module_run("bee_sitl.learning.sweep")),
     "eval": Command("deterministic test episodes of a checkpoint",
                     "bee_sitl.learning.evaluate:EvalConfig", _eval),
     "plot": Command("success rate vs epoch of a training run (paper Fig. 4c/d)",
@@ -116,6 +127,9 @@ COMMANDS: dict[str, Command] = {
     "sitl": Command("one closed-loop flight: sim + fly as processes (scripts/sitl.py)",
                     "bee_sitl.flight.launch:LaunchConfig", _module_run("bee_sitl.flight.launch"),
                     exclusive=("lockstep", "speedup")),
+    "router": Command("a Zenoh router many vehicles (on many machines) join (docs/router.md)",
+                      "bee_sitl.flight.router:RouterConfig",
+                      _module_run("bee_sitl.flight.router")),
     "flow-node": Command("a real camera (or a video): estimated flow -> Zenoh flow frames",
                          "bee_sitl.flight.config:FlowNodeConfig",
                          _module_run("bee_sitl.flight.flow_node"), camera=True,

@@ -70,7 +70,8 @@ class JsonPhysics:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
         self.port: int = self.sock.getsockname()[1]
-        self.out = (FramePublisher(opt.vehicle, opt.listen, opt.zenoh_config)
+        self.out = (FramePublisher(opt.vehicle, opt.listen, opt.zenoh_config,
+                                   connect=opt.connect, mode=opt.zenoh_mode)
                     if publish else None)
         self.packets = 0  # servo packets answered (repeats included)
         self.lost = 0  # frames skipped by frame_count

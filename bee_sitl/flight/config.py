@@ -21,6 +21,7 @@ from bee_sitl.frames import (
     DEFAULT_VEHICLE,
     VEHICLE_OPTION,
     ZENOH_CONFIG_OPTION,
+    ZENOH_MODE_OPTION,
 )
 from bee_sitl.task import Task
 from vehicle import DEFAULT_AIRFRAME, Wind
@@ -35,6 +36,17 @@ def parse_home(text: str) -> tuple[float, float, float]:
     if not (abs(lat) <= 90 and abs(lon) <= 180):
         raise ValueError(f"--home {text!r}: latitude must be within 90 deg, longitude 180 deg")
     return lat, lon, alt
+
+
+def parse_sysid(text: str) -> int:
+    """A MAVLink system id, 1-255 (0 is broadcast), or one clear line."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 255:
+        raise ValueError(f"--sysid {text!r}: a MAVLink system id is a whole number 1-255")
+    return value
 
 
 @dataclass
@@ -56,7 +68,14 @@ class SimConfig:
     vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))
     listen: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint to listen on (repeatable)", flag="--zenoh-listen", repeat=True))
+    connect: tuple[str, ...] = field(default=(), metadata=option(
+        "Zenoh endpoint to connect to, a bee-sitl router's (repeatable; docs/router.md)",
+        flag="--zenoh-connect", repeat=True))
+    zenoh_mode: str | None = field(default=None, metadata=option(**ZENOH_MODE_OPTION))
     zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
+    sysid: int = field(default=1, metadata=option(
+        "the autopilot's MAVLink system id (SYSID_THISMAV), 1-255: one per vehicle where "
+        "several share a ground station", parse=parse_sysid))
     start: str = field(default="ground", metadata=option(
         "on the floor disarmed, or hovering at the spawn in GUIDED", choices=("ground", "air")))
     spawn: str = field(default="test", metadata=option("spawn regions",
@@ -123,6 +142,10 @@ class FlowNodeConfig:
     vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))
     listen: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint to listen on (repeatable)", flag="--zenoh-listen", repeat=True))
+    connect: tuple[str, ...] = field(default=(), metadata=option(
+        "Zenoh endpoint to connect to, a bee-sitl router's (repeatable; docs/router.md)",
+        flag="--zenoh-connect", repeat=True))
+    zenoh_mode: str | None = field(default=None, metadata=option(**ZENOH_MODE_OPTION))
     zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
     camera: CameraConfig = field(default_factory=lambda: CameraConfig(source="image"))
     fps: float = field(default=1.0 / Task().dt, metadata=option(

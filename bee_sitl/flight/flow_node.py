@@ -81,7 +81,8 @@ class FlowNode:
             self.f = self.estimator.pinhole.f
             if cfg.mavlink:
                 self.link = VehicleLink(cfg.mavlink)
-            self.out = FramePublisher(cfg.vehicle, cfg.listen, cfg.zenoh_config, source="camera")
+            self.out = FramePublisher(cfg.vehicle, cfg.listen, cfg.zenoh_config, source="camera",
+                                      connect=cfg.connect, mode=cfg.zenoh_mode)
             self.obs = np.empty((3, self.camera.height, self.camera.width), np.float32)
             self._warm_up()
         except BaseException:

@@ -10,8 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -21,40 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from bee_sitl.camera import CameraConfig
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
 from bee_sitl.flight.config import DEFAULT_HOME, parse_home
-from bee_sitl.frames import DEFAULT_VEHICLE, VEHICLE_OPTION, ZENOH_CONFIG_OPTION
+from bee_sitl.flight.procs import Children, camera_args, free_port
+from bee_sitl.frames import DEFAULT_VEHICLE, VEHICLE_OPTION, ZENOH_CONFIG_OPTION, parse_endpoint
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class Children:
-    """Child processes that are always ended: terminate, then kill after a grace period."""
-
-    def __init__(self) -> None:
-        self.procs: list[subprocess.Popen] = []
-
-    def start(self, args: list[str], **kw: Any) -> subprocess.Popen:
-        p = subprocess.Popen(args, **kw)
-        self.procs.append(p)
-        return p
-
-    def stop(self, grace: float = 5.0) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.terminate()
-        deadline = time.monotonic() + grace
-        for p in self.procs:
-            try:
-                p.wait(max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+__all__ = ["Children", "LaunchConfig", "free_port", "main", "run"]  # free_port: tests' too
+_camera_args = camera_args  # its name here before procs held it (tests/test_onboard.py)
 
 
 @dataclass
@@ -70,7 +41,19 @@ class LaunchConfig:
     seed: int = field(default=0, metadata=option("draws the spawn point"))
     start: str = field(default="ground", metadata=option(
         "take off from the floor, or start hovering at the spawn", choices=("ground", "air")))
-    vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))
+    vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**{
+        **VEHICLE_OPTION, "help": "Zenoh keys bee/<vehicle>/...; with --vehicles N the first "
+        "of N numbered ids"}))
+    vehicles: int = field(default=1, metadata=option(
+        "fly N vehicles at once, ids --vehicle, +1, ... (MAVLink system ids the same), the j-th "
+        "(from 0) spawned by --seed + j, all through one Zenoh router (docs/router.md)",
+        minimum=1, metavar="N"))
+    router: str | None = field(default=None, metadata=option(
+        "join this running bee-sitl router (e.g. tcp/127.0.0.1:7447) instead of starting one; "
+        "even one vehicle then flies through it", parse=parse_endpoint, metavar="ENDPOINT"))
+    stats: str | None = field(default=None, metadata=option(
+        "write each vehicle's outcome and its sim's timing (frame rate, frame -> setpoint "
+        "latency) as JSON here", metavar="FILE"))
     record: str | None = field(default=None, metadata=option(
         "also record the flight (frames, state, commands) to this MCAP file"))
     gcs: str | None = field(default=None, metadata=option(
@@ -120,18 +103,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-def _camera_args(cam: dict[str, Any]) -> list[str]:
-    """The sim's camera options for a checkpoint's camera (as it stores it): the flow it was
-    trained on, estimated the same way, not the sim's defaults."""
-    c = CameraConfig(**cam)
-    e = c.estimator
-    return (["--size", f"{c.width}x{c.height}"]
-            + (["--log-magnitude"] if c.log_magnitude else [])
-            + ["--flow-source", c.source, "--flow-estimator", e.method,
-               "--estimator-scale", str(e.scale), "--dis-preset", e.preset,
-               "--dis-stride", str(e.patch_stride), "--dis-iterations", str(e.iterations)])
-
-
 def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
     """One closed-loop flight (``bee-sitl sitl`` and ``scripts/sitl.py``); bad input raises
     ValueError before any child starts, the flight's own failures are its exit status."""
@@ -141,6 +112,10 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
     world = tunnels.load(args.tunnel)
     policy = args.policy or str(default_policy())
     meta = read_meta(policy)
+    if args.vehicles > 1 or args.router is not None:
+        from bee_sitl.flight.fleet import run_fleet
+
+        return run_fleet(args, prog, world, policy, meta)
 
     cam = meta["env"]["camera"]
     mav, zen = free_port(), free_port()
@@ -151,6 +126,9 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
         ("sim", args.zenoh_config), ("fly", args.zenoh_config_fly or args.zenoh_config),
         ("record", args.zenoh_config_record or args.zenoh_config))}
     result_file = Path(tempfile.mkstemp(prefix="bee-fly-", suffix=".json")[1])
+    sim_stats = (Path(tempfile.mkstemp(prefix="bee-sim-", suffix=".json")[1]) if args.stats
+                 else None)
+    res = None
     children = Children()
 
     def on_term(*_: Any) -> None:
@@ -168,7 +146,8 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
                               args.vehicle,
                               "--wind", ",".join(f"{v:.9g}" for v in args.wind),
                               "--gust", f"{args.gust:.9g}",
-                              "--quiet", *timing, *zcfg["sim"], *_camera_args(cam)])
+                              "--quiet", *timing, *zcfg["sim"], *camera_args(cam),
+                              *(["--stats", str(sim_stats)] if sim_stats else [])])
         recorder = None
         if args.record:
             recorder = children.start([*py, "record", "--out", args.record, "--zenoh-connect",
@@ -211,6 +190,13 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
     finally:
         children.stop()
         result_file.unlink(missing_ok=True)
+        if sim_stats is not None:  # the sim wrote its timing on the way out
+            from bee_sitl.flight.fleet import stats_row, write_stats
+
+            sim = json.loads(sim_stats.read_text()) if sim_stats.stat().st_size else None
+            write_stats(args.stats, [stats_row(args.vehicle, 1, args.seed, f"tcp:127.0.0.1:{mav}",
+                                               code, res, sim)], None, timing)
+            sim_stats.unlink(missing_ok=True)
     return code
 
 

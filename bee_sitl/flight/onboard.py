@@ -38,6 +38,7 @@ from bee_sitl.frames import (
     DEFAULT_VEHICLE,
     VEHICLE_OPTION,
     ZENOH_CONFIG_OPTION,
+    ZENOH_MODE_OPTION,
     FlowFrame,
     FrameCheck,
     GapCounter,
@@ -71,7 +72,9 @@ class FlyConfig:
         "tunnel whose goal line and bounds end the flight"))
     vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))
     zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
-        "Zenoh endpoint of the frame publisher (repeatable)", repeat=True))
+        "Zenoh endpoint of the frame publisher, or of a bee-sitl router (repeatable)",
+        repeat=True))
+    zenoh_mode: str | None = field(default=None, metadata=option(**ZENOH_MODE_OPTION))
     zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
     signing_key: str | None = field(default=None, metadata=option(
         "MAVLink 2 signing passphrase"))
@@ -100,6 +103,7 @@ class FlightResult:
 def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> FlightResult:
     """Fly one episode; returns the outcome, raises FlyError (with an exit code) otherwise."""
     import torch
+    import zenoh
 
     import tunnels
     from bee_sitl.learning.actors import load_actor
@@ -124,14 +128,19 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     frames: queue.Queue[FlowFrame] = queue.Queue()
     undecodable: list[str] = []
     session = open_session(zenoh_config(connect=list(cfg.zenoh_connect),
-                                      config_file=cfg.zenoh_config))
+                                      config_file=cfg.zenoh_config, mode=cfg.zenoh_mode))
     sub = session.declare_subscriber(
         key(cfg.vehicle, "flow"), lambda s: _decode(s, frames, undecodable))
     # the world's own verdict: a virtual obstacle (--pose-from) is a crash no autopilot reports
     world_crash: list[str] = []
     state_sub = session.declare_subscriber(
         key(cfg.vehicle, "state"), lambda s: _note_crash(s.payload.to_bytes(), world_crash))
-    cmd_pub = session.declare_publisher(key(cfg.vehicle, "command"))
+    # reliable and never dropped, as the frames: through a router, a congested link to the
+    # recorder dropped a command now and then (Zenoh's default for a put is DROP); blocking
+    # costs fly nothing until the socket's buffer (thousands of commands) is full
+    cmd_pub = session.declare_publisher(key(cfg.vehicle, "command"),
+                                        congestion_control=zenoh.CongestionControl.BLOCK,
+                                        reliability=zenoh.Reliability.RELIABLE)
     gaps = GapCounter()
     check = FrameCheck(want, task.dt)
     result = FlightResult(outcome="aborted")

@@ -101,7 +101,8 @@ class PoseFrom:
 
     def __init__(self, url: str, scene: Scene, spawn: Sequence[float], vehicle: str,
                  listen: Sequence[str], link_timeout: float = LINK_TIMEOUT_S,
-                 zenoh_config: str | None = None) -> None:
+                 zenoh_config: str | None = None, zenoh_connect: Sequence[str] = (),
+                 zenoh_mode: str | None = None) -> None:
         from pymavlink import mavutil
 
         self.mavutil = mavutil
@@ -109,7 +110,8 @@ class PoseFrom:
         self.spawn = np.array([float(spawn[0]), float(spawn[1])])
         self.stop = threading.Event()
         self.conn: Any = None
-        self.out = FramePublisher(vehicle, listen, zenoh_config)
+        self.out = FramePublisher(vehicle, listen, zenoh_config, connect=zenoh_connect,
+                                  mode=zenoh_mode)
         self.anchor: Anchor | None = None
         self.anchored = False  # fixed at the first armed sample
         self.armed = False
@@ -302,7 +304,7 @@ def build(opt: SimConfig, link_timeout: float = LINK_TIMEOUT_S) -> PoseFrom:
     else:
         spawn = scene.tunnel.sample_spawn(np.random.default_rng(opt.seed), opt.spawn)[:2]
     return PoseFrom(opt.pose_from, scene, spawn, opt.vehicle, opt.listen, link_timeout,
-                    opt.zenoh_config)
+                    opt.zenoh_config, opt.connect, opt.zenoh_mode)
 
 
 def run(opt: SimConfig) -> int:

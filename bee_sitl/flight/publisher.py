@@ -22,13 +22,17 @@ class FramePublisher:
     """Publishes ``bee/<vehicle>/flow`` and ``bee/<vehicle>/state``, numbering the frames."""
 
     def __init__(self, vehicle: str, listen: Sequence[str],
-                 config_file: str | None = None, source: str = "geometric") -> None:
+                 config_file: str | None = None, source: str = "geometric",
+                 connect: Sequence[str] = (), mode: str | None = None) -> None:
         """``config_file``: ``--zenoh-config``, Zenoh's own file (TLS, users, access control).
-        ``source``: what made the flow (``frames.SOURCE_CODES``), said in every frame."""
+        ``source``: what made the flow (``frames.SOURCE_CODES``), said in every frame.
+        ``connect``, ``mode``: ``--zenoh-connect`` and ``--zenoh-mode``, to publish through a
+        router (``bee-sitl router``) as its client instead of listening as a peer."""
         import zenoh
 
         self.source = SOURCE_CODES[source]  # an unknown source fails before a session opens
-        self.session = open_session(zenoh_config(listen=list(listen), config_file=config_file))
+        self.session = open_session(zenoh_config(listen=list(listen), connect=list(connect),
+                                                 config_file=config_file, mode=mode))
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}
         try:

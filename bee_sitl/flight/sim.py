@@ -47,7 +47,7 @@ class Sim:
         self.quad = self.scene.quad
         # a passphrase: the autopilot's link derives the key (vehicle.autopilot.link)
         self.autopilot = Autopilot(self.quad, url=opt.mavlink, signing_key=opt.signing_key,
-                                   home=opt.home)
+                                   home=opt.home, system_id=opt.sysid)
         p = self.world.sample_spawn(np.random.default_rng(opt.seed), opt.spawn)
         # airborne: GUIDED and armed, as the env's episodes start; ground: STABILIZE, disarmed
         air = opt.start == "air"
@@ -55,7 +55,8 @@ class Sim:
                              yaw=0.0, on_ground=not air)
         self.scene.reset_camera()  # image flow: the first frame has a picture before it
         self.out = FramePublisher(opt.vehicle, opt.listen, opt.zenoh_config,
-                                  source=opt.camera.source)
+                                  source=opt.camera.source, connect=opt.connect,
+                                  mode=opt.zenoh_mode)
         self.lockstep = Lockstep(self.autopilot, resend=self.out.resend)
         self.crashed: str | None = None
         self.min_clearance = math.inf

@@ -19,11 +19,12 @@ import numpy as np
 
 import tunnels
 from bee_sitl.camera import SOURCES, CameraConfig
-from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
+from bee_sitl.config import GUST_OPTION, RAY_OPTION, STILL_AIR, WIND_OPTION, option
 from bee_sitl.env import BeeTunnelEnv
 from bee_sitl.jsonfile import write_json
 from bee_sitl.learning.actors import Actor, load_actor
 from bee_sitl.learning.checkpoint import env_kwargs as checkpoint_env
+from bee_sitl.learning.jobs import backend, run_calls
 from bee_sitl.learning.memory import keep_freed_memory
 from bee_sitl.scene import min_clearance
 from bee_sitl.task import Outcome
@@ -172,28 +173,60 @@ def _shard(policy: str, kwargs: dict[str, Any], names: Sequence[str], episodes: 
                     strict=True))
 
 
-def run_parallel(policy: str, tunnel_names: Sequence[str], episodes: int, seed: int = 0,
-                 env_kwargs: dict[str, Any] | None = None, spawn: str = "test", jobs: int = 2,
-                 on_shard: Callable[[int], None] | None = None,
-                 shard: int = BATCH) -> list[Episode]:
-    """``run_episodes`` of a checkpoint on ``jobs`` processes (concurrent.futures' pool), in
-    shards of ``shard`` episodes: bit for bit the episodes ``run_episodes(..., batch=shard)``
-    runs on one core."""
+def _shard_task(*args: Any) -> list[tuple[int, Episode]]:
+    """``_shard`` as a call of ``jobs.run_calls`` (a Ray task), whose queue it does not use."""
+    return _shard(*args[:-1])
+
+
+def shards(total: int, shard: int = BATCH) -> list[list[int]]:
+    """Episode indices 0..total-1 in runs of ``shard``: the batches one core would step."""
+    return [list(range(i, min(i + shard, total))) for i in range(0, total, shard)]
+
+
+def run_shards(calls: Sequence[tuple], jobs: int, ray: str | None = None,
+               on_shard: Callable[[int, list[tuple[int, Episode]]], None] | None = None,
+               ) -> list[list[tuple[int, Episode]]]:
+    """Shards (``_shard``'s arguments: policy, env kwargs, tunnels, episodes, seed, spawn,
+    indices) on ``jobs`` processes (concurrent.futures' pool), or with ``ray`` as Ray tasks;
+    each shard's (index, Episode) pairs, in the order of ``calls``."""
+    out: list[Any] = [None] * len(calls)
+
+    def done(i: int, part: list[tuple[int, Episode]]) -> None:
+        out[i] = part
+        if on_shard:
+            on_shard(i, part)
+
+    if ray is not None:
+        errors = run_calls(_shard_task, calls, jobs, ray, on_result=done)
+        if errors:
+            raise RuntimeError("; ".join(f"shard {i}: {e}" for i, e in sorted(errors.items())))
+        return out
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    total = len(tunnel_names) * episodes
-    shards = [list(range(i, min(i + shard, total))) for i in range(0, total, shard)]
-    out: list[tuple[int, Episode]] = []
     with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
-        futures = [pool.submit(_shard, policy, dict(env_kwargs or {}), list(tunnel_names),
-                               episodes, seed, spawn, s) for s in shards]
+        futures = {pool.submit(_shard, *c): i for i, c in enumerate(calls)}
         for f in as_completed(futures):
-            part = f.result()
-            out += part
-            if on_shard:
-                on_shard(len(part))
-    return [ep for _, ep in sorted(out, key=lambda d: d[0])]
+            done(futures[f], f.result())
+    return out
+
+
+def run_parallel(policy: str, tunnel_names: Sequence[str], episodes: int, seed: int = 0,
+                 env_kwargs: dict[str, Any] | None = None, spawn: str = "test", jobs: int = 2,
+                 on_shard: Callable[[int], None] | None = None,
+                 shard: int = BATCH, ray: str | None = None) -> list[Episode]:
+    """``run_episodes`` of a checkpoint on ``jobs`` processes (or Ray tasks), in shards of
+    ``shard`` episodes: bit for bit the episodes ``run_episodes(..., batch=shard)`` runs on
+    one core."""
+    calls = [(policy, dict(env_kwargs or {}), list(tunnel_names), episodes, seed, spawn, s)
+             for s in shards(len(tunnel_names) * episodes, shard)]
+
+    def counted(i: int, part: list[tuple[int, Episode]]) -> None:
+        if on_shard:
+            on_shard(len(part))
+
+    parts = run_shards(calls, jobs, ray, counted)
+    return [ep for _, ep in sorted((d for part in parts for d in part), key=lambda d: d[0])]
 
 
 def summarise(episodes: Sequence[Episode]) -> dict[str, dict[str, float]]:
@@ -239,11 +272,13 @@ def table(summary: dict[str, dict[str, float]]) -> str:
 
 @dataclass
 class EvalConfig:
-    """``bee-sitl eval``: deterministic test episodes of one checkpoint."""
+    """``bee-sitl eval``: deterministic test episodes of one checkpoint (or of many: one row
+    per checkpoint and tunnel, ``bee_sitl.learning.evaluate_many``)."""
 
     policy: str = field(default="", metadata=option(
         "checkpoint .zip from `bee-sitl train`, or a flow law: bee-law[:NAME,K=V] or a law "
-        ".toml (bee_sitl/laws)", required=True))
+        ".toml (bee_sitl/laws); or several, comma-separated and/or a glob "
+        "('runs/sweep/*/agent*/best.zip'): one row per checkpoint and tunnel", required=True))
     tunnel: str | None = field(default=None, metadata=option(
         "NAME, 1-6, all (default: the tunnels it trained on)"))
     generated: int | None = field(default=None, metadata=option(
@@ -264,6 +299,28 @@ class EvalConfig:
     jobs: int | None = field(default=None, metadata=option(
         "processes stepping episodes (default: one per core; 1: in this process)", parse=int,
         minimum=1))
+    csv: str | None = field(default=None, metadata=option(
+        "write one row per checkpoint and tunnel to this CSV (outcome rates, mean progress)"))
+    ray: str | None = field(default=None, metadata=option(**RAY_OPTION))
+
+
+def eval_plan(cfg: EvalConfig, policy: str) -> tuple[Actor, tuple[str, ...], int,
+                                                     dict[str, Any], Wind | None]:
+    """What cfg flies a policy on: the actor, tunnels, episodes per tunnel, env kwargs, wind."""
+    if cfg.generated and cfg.tunnel:
+        raise ValueError("--generated and --tunnel: give one of them")
+    actor = load_actor(policy)
+    env_opts = actor.meta["env"]
+    if cfg.generated:
+        names = tuple(str(p) for p in tunnels.benchmark(cfg.generated))
+    else:
+        names = tunnels.parse_spec(cfg.tunnel) if cfg.tunnel else tuple(env_opts["tunnels"])
+    episodes = cfg.episodes or (2 if cfg.generated else 32)
+    wind = Wind.from_options(cfg.wind, cfg.gust)
+    kwargs = {**checkpoint_env(actor.meta), "wind": wind}
+    if cfg.flow_source:  # the same camera, its flow from elsewhere
+        kwargs["camera"] = CameraConfig.coerce(kwargs["camera"]).with_source(cfg.flow_source)
+    return actor, names, episodes, kwargs, wind
 
 
 def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]:
@@ -271,25 +328,12 @@ def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]
     from bee_sitl.progress import bar
 
     policy, spawn, seed = cfg.policy, cfg.spawn, cfg.seed
-    if cfg.generated and cfg.tunnel:
-        raise ValueError("--generated and --tunnel: give one of them")
-    actor = load_actor(policy)
-    meta = actor.meta
-    env_opts = meta["env"]
-    if cfg.generated:
-        names = tuple(str(p) for p in tunnels.benchmark(cfg.generated))
-    else:
-        names = tunnels.parse_spec(cfg.tunnel) if cfg.tunnel else tuple(env_opts["tunnels"])
-    episodes = cfg.episodes or (2 if cfg.generated else 32)
-    wind = Wind.from_options(cfg.wind, cfg.gust)
-    kwargs = {**checkpoint_env(meta), "wind": wind}
-    if cfg.flow_source:  # the same camera, its flow from elsewhere
-        kwargs["camera"] = CameraConfig.coerce(kwargs["camera"]).with_source(cfg.flow_source)
+    actor, names, episodes, kwargs, wind = eval_plan(cfg, policy)
     jobs = cfg.jobs or min(os.cpu_count() or 1, math.ceil(episodes * len(names) / BATCH))
-    with bar(episodes * len(names), "eval", "ep", leave=False) as b:
-        if jobs > 1:
+    with backend(cfg.ray, cfg.jobs), bar(episodes * len(names), "eval", "ep", leave=False) as b:
+        if jobs > 1 or cfg.ray is not None:
             eps = run_parallel(str(policy), names, episodes, seed, kwargs, spawn, jobs,
-                               on_shard=b.update)
+                               on_shard=b.update, ray=cfg.ray)
         else:
             eps = run_episodes(actor, names, episodes, seed=seed,
                                env_kwargs=kwargs, spawn=spawn, on_episode=lambda e: b.update())

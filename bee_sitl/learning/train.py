@@ -11,34 +11,34 @@ then the success over all its episodes, then mean progress) is kept as ``best.zi
 ``last.zip``.
 Each validation is a row of ``eval.csv`` (with the epoch's rollout, update and validation
 times) and TensorBoard scalars. A run interrupted at any point resumes from the last
-completed epoch of each agent.
+completed epoch of each agent. The agents run in local processes (``bee_sitl.learning.jobs``)
+or, with ``--ray``, as Ray tasks (``bee_sitl.learning.cluster``): the same ``train_agent``,
+the same seeds, the same checkpoints.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import multiprocessing as mp
 import os
 import shlex
-import signal
+import socket
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from queue import Empty
 from typing import Any
 
 import tunnels
 from bee_sitl.camera import CameraConfig
-from bee_sitl.config import option
+from bee_sitl.config import RAY_OPTION, option
+from bee_sitl.learning.jobs import Tagged, backend, run_calls
 from bee_sitl.learning.recipes import PAPER_PPO, RECIPES, Recipe
 from bee_sitl.task import TRAINING_TUNNELS
 from tunnels import pools
 from vehicle import DEFAULT_AIRFRAME, Wind
 
-__all__ = ["PAPER_PPO", "TrainConfig", "train", "train_agent"]
+__all__ = ["PAPER_PPO", "TrainConfig", "agent_job", "prepare", "train", "train_agent"]
 
 VALIDATION_SEED = 10_000  # + agent: seeds no test evaluation uses (those start at 0)
 
@@ -74,6 +74,10 @@ class TrainConfig:
         minimum=1))
     airframe: str = field(default=DEFAULT_AIRFRAME, metadata=option(
         "the airframe's parameter set: a name (quad450, quad450-unshaped) or a .parm path"))
+    ray: str | None = field(default=None, metadata=option(**RAY_OPTION))
+    storage: str | None = field(default=None, metadata=option(
+        "folder the run folder (--out) is in; with --ray on a cluster, one every node mounts "
+        "at this same path (a shared filesystem: the agents write there)"))
     ppo: dict[str, Any] | None = None  # the recipe's PPO settings, overridden (Python only)
 
     def plan(self) -> Recipe:
@@ -91,7 +95,7 @@ class TrainConfig:
 
     @property
     def folder(self) -> Path:
-        return Path(self.out or f"runs/{self.recipe}")
+        return Path(self.storage or "") / (self.out or f"runs/{self.recipe}")
 
     def agent_seed(self, agent: int) -> int:
         return self.seed * 1000 + agent
@@ -116,7 +120,7 @@ class TrainConfig:
     def identity(self) -> dict[str, Any]:
         """What must match for a run folder to be resumed rather than refused."""
         d = asdict(self)
-        for k in ("agents", "epochs", "jobs", "save_every_epoch", "out"):
+        for k in ("agents", "epochs", "jobs", "save_every_epoch", "out", "ray", "storage"):
             d.pop(k)
         r = asdict(self.plan())
         r.pop("epochs")
@@ -281,84 +285,79 @@ def _command() -> str:
     return "bee_sitl.train.train_agent(...) called from Python"
 
 
-def _worker(cfg: TrainConfig, agent: int, queue: Any) -> None:
-    try:
-        train_agent(cfg, agent, queue)
-        queue.put((agent, "done", None))
-    except Exception as exc:  # reported by the parent as one line
-        queue.put((agent, "error", f"{type(exc).__name__}: {exc}"))
+def agent_job(cfg: TrainConfig, agent: int, job: int, queue: Any) -> str:
+    """One agent as a job of ``jobs.run_calls`` (a local process or a Ray task): its progress
+    tagged with ``job``, its best.zip returned. The run folder must be the one ``prepare``
+    wrote: on a cluster node that does not share it, one line says so before any training."""
+    if not (cfg.folder / "config.json").is_file():
+        raise FileNotFoundError(
+            f"{cfg.folder}: not found on {socket.gethostname()}; with --ray on a cluster the "
+            "run folder must be on a filesystem every node mounts at the same path (--storage)")
+    return str(train_agent(cfg, agent, Tagged(queue, job)))
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
-def train(cfg: TrainConfig) -> list[Path]:
-    """Train cfg.agents agents, cfg.jobs at a time, with one progress bar per agent."""
-    from bee_sitl.progress import bar
-
-    out = cfg.folder
+def prepare(cfg: TrainConfig, jobs: int = 1) -> TrainConfig:
+    """The run folder made (or checked to hold this run, to resume it) with its config.json
+    and generated tunnels, drawn once here rather than by every agent at once; returns the
+    config with the folder absolute, as workers elsewhere (Ray's) must find it."""
+    out = cfg.folder.resolve()
     out.mkdir(parents=True, exist_ok=True)
     cfg_file = out / "config.json"
     if cfg_file.is_file():
         old = json.loads(cfg_file.read_text())
         if old != cfg.identity():
-            raise ValueError(f"{out}: holds a run with other options ({cfg_file}); "
+            raise ValueError(f"{cfg.folder}: holds a run with other options "
+                             f"({cfg.folder / 'config.json'}); "
                              "use another --out, or the same options to resume it")
     cfg_file.write_text(json.dumps(cfg.identity(), indent=2, sort_keys=True))
+    cfg = replace(cfg, out=str(out), storage=None)
+    cfg.pools(jobs)
+    return cfg
+
+
+def done_epochs(folder: Path) -> int:
+    """Epochs an agent's folder holds (its last.zip's), 0 for none yet."""
+    last = folder / "last.json"
+    return int(json.loads(last.read_text())["epoch"]) if last.is_file() else 0
+
+
+def train(cfg: TrainConfig) -> list[Path]:
+    """Train cfg.agents agents, cfg.jobs at a time (with --ray: as the cluster's cores allow),
+    with one progress bar per agent."""
+    with backend(cfg.ray, cfg.jobs):
+        return _train(cfg)
+
+
+def _train(cfg: TrainConfig) -> list[Path]:
+    from bee_sitl.progress import bar
+
     jobs = cfg.jobs or min(cfg.agents, os.cpu_count() or 1)
-    cfg.pools(jobs)  # drawn once here, not by every worker at once
+    shown = cfg.folder  # as the user gave it
+    cfg = prepare(cfg, jobs)
+    out = cfg.folder
     epochs = cfg.plan().epochs
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
     bars = {a: bar(epochs, f"agent {a}", "epoch", position=a) for a in range(cfg.agents)}
     for a, b in bars.items():
-        last = out / f"agent{a}" / "last.json"
-        if last.is_file():
-            b.update(min(json.loads(last.read_text())["epoch"], epochs))
-    todo = list(range(cfg.agents))
-    stop_on_term = threading.current_thread() is threading.main_thread()
-    if stop_on_term:  # SIGTERM as Ctrl-C: the workers are stopped below, not orphaned
-        old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+        b.update(min(done_epochs(out / f"agent{a}"), epochs))
     started: set[int] = set()
-    procs: dict[int, Any] = {}
-    errors: list[str] = []
+
+    def progress(msg: tuple[int, int, float | None]) -> None:
+        agent, epoch, value = msg
+        b = bars[agent]
+        if agent not in started:  # time the bar from the agent's own start
+            started.add(agent)
+            b.reset(total=epochs)
+            b.initial = b.n = epoch - 1  # resumed epochs do not count in the rate
+        if value is not None:
+            b.set_postfix(validation=f"{value:.0%}", refresh=False)
+        b.update(1)
+
     try:
-        while todo or procs:
-            while todo and len(procs) < jobs:
-                a = todo.pop(0)
-                procs[a] = ctx.Process(target=_worker, args=(cfg, a, queue), daemon=True)
-                procs[a].start()
-            try:
-                agent, what, value = queue.get(timeout=5.0)
-            except Empty:
-                for a, p in list(procs.items()):
-                    if not p.is_alive():
-                        procs.pop(a).join()
-                        errors.append(f"agent {a}: worker died (exit status {p.exitcode})")
-                continue
-            if what == "done":
-                procs.pop(agent).join()
-            elif what == "error":
-                procs.pop(agent).join()
-                errors.append(f"agent {agent}: {value}")
-            else:
-                b = bars[agent]
-                if agent not in started:  # time the bar from the agent's own start
-                    started.add(agent)
-                    b.reset(total=epochs)
-                    b.initial = b.n = what - 1  # resumed epochs do not count in the rate
-                if value is not None:
-                    b.set_postfix(validation=f"{value:.0%}", refresh=False)
-                b.update(1)
+        errors = run_calls(agent_job, [(cfg, a, a) for a in range(cfg.agents)], jobs,
+                           cfg.ray, on_message=progress)
     finally:
-        for p in procs.values():
-            p.terminate()
-            p.join()
         for b in bars.values():
             b.close()
-        if stop_on_term:
-            signal.signal(signal.SIGTERM, old_term)
     if errors:
-        raise RuntimeError("; ".join(errors))
-    return [out / f"agent{a}" / "best.zip" for a in range(cfg.agents)]
+        raise RuntimeError("; ".join(f"agent {a}: {e}" for a, e in sorted(errors.items())))
+    return [shown / f"agent{a}" / "best.zip" for a in range(cfg.agents)]

@@ -97,7 +97,8 @@ class View:
         self.live = LiveServer(cfg.port)
         try:
             self.session = open_session(zenoh_config(connect=list(cfg.zenoh_connect),
-                                                   config_file=cfg.zenoh_config))
+                                                   config_file=cfg.zenoh_config,
+                                                   mode=cfg.zenoh_mode))
         except Exception:
             self.live.close()
             raise

@@ -86,6 +86,28 @@ def read(path: str | Path, vehicle: str | None = None) -> Recording:
     return rec
 
 
+def topic_counts(path: str | Path) -> dict[str, int]:
+    """Messages per topic in a recording, even one still being written (it stops at the last
+    complete record): how far a recorder has got, cheaply (no payload is decoded)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    topics: dict[int, str] = {}
+    counts: dict[str, int] = {}
+    try:
+        with Path(path).open("rb") as fh:
+            for r in StreamReader(fh).records:
+                if isinstance(r, Channel):
+                    topics[r.id] = r.topic
+                elif isinstance(r, Message):
+                    topic = topics.get(r.channel_id, "")
+                    counts[topic] = counts.get(topic, 0) + 1
+    except (OSError, McapError, EOFError, ValueError, struct.error):
+        pass  # not there yet, or cut mid-record: what came before is what the recorder wrote
+    return counts
+
+
 def _walk(buf: mmap.mmap, rec: Recording, vehicle: str | None) -> tuple[bool, str | None]:
     """Read the data section into rec; whether it ended properly, and how it ended if not."""
     schemas, channels = _summary_channels(buf)

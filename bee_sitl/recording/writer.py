@@ -29,6 +29,7 @@ from bee_sitl.config import option
 from bee_sitl.frames import (
     DEFAULT_ENDPOINT,
     ZENOH_CONFIG_OPTION,
+    ZENOH_MODE_OPTION,
     GapCounter,
     open_session,
     zenoh_config,
@@ -166,6 +167,7 @@ class SubscriberConfig:
     key: str = field(default="bee/**", metadata=option("Zenoh key expression"))
     zenoh_connect: tuple[str, ...] = field(default=(DEFAULT_ENDPOINT,), metadata=option(
         "Zenoh endpoint to connect to (repeatable)", repeat=True))
+    zenoh_mode: str | None = field(default=None, metadata=option(**ZENOH_MODE_OPTION))
     zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
     duration: float | None = field(default=None, metadata=option(
         "wall seconds, then stop (default: until Ctrl-C)", parse=float, positive=True))
@@ -206,7 +208,7 @@ def run(cfg: RecordConfig) -> int:
     check_key(key)  # before the file: a refused key leaves nothing behind
     rec = Recorder(out)
     session = open_session(zenoh_config(connect=list(cfg.zenoh_connect),
-                                      config_file=cfg.zenoh_config))
+                                      config_file=cfg.zenoh_config, mode=cfg.zenoh_mode))
     sub = session.declare_subscriber(
         key, lambda s: rec.write(str(s.key_expr), s.payload.to_bytes(),
                                  s.attachment.to_bytes() if s.attachment else None))
