@@ -229,16 +229,26 @@ def test_sigterm_stops_ray_and_its_tasks(tmp_path) -> None:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=60) == 130
         assert "interrupted" in proc.stderr.read()
-        deadline = time.monotonic() + 15
-        while [p for p in ours if _alive(p)] and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert not [p for p in ours if _alive(p)]
+        assert not _still_alive(ours)
     finally:
-        proc.kill()
-        proc.wait()
-        for p in ours:  # never leave one behind, even when the test fails
-            with contextlib.suppress(OSError):
-                os.kill(p, signal.SIGKILL)
+        _kill(proc, ours)
+
+
+def _still_alive(pids: set[int], within: float = 15.0) -> list[int]:
+    """The processes of ``pids`` still alive after waiting up to ``within`` s for them to end."""
+    deadline = time.monotonic() + within
+    while [p for p in pids if _alive(p)] and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return [p for p in pids if _alive(p)]
+
+
+def _kill(proc: subprocess.Popen, pids: set[int]) -> None:
+    """Never leave one behind, even when the test fails."""
+    proc.kill()
+    proc.wait()
+    for p in pids:
+        with contextlib.suppress(OSError):
+            os.kill(p, signal.SIGKILL)
 
 
 def _free_port() -> int:
@@ -294,16 +304,9 @@ def test_joining_a_head_started_with_ray_start_leaves_it_running(tmp_path) -> No
         assert not [(p, str(a)) for p, a in _listening(ours) if not _loopback(a)]
         head.send_signal(signal.SIGTERM)
         head.wait(timeout=60)
-        deadline = time.monotonic() + 15
-        while [p for p in ours if _alive(p)] and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert not [p for p in ours if _alive(p)]
+        assert not _still_alive(ours)
     finally:
-        head.kill()
-        head.wait()
-        for p in ours:  # never leave one behind, even when the test fails
-            with contextlib.suppress(OSError):
-                os.kill(p, signal.SIGKILL)
+        _kill(head, ours)
         current = Path("/tmp/ray/ray_current_cluster")  # `ray stop` would clear it: a stale
         with contextlib.suppress(OSError):  # address makes a later ray.init() wait minutes
             if current.read_text().strip() == f"127.0.0.1:{port}":

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 import pytest
 from test_hostile_cli import one_line_error
+from test_sitl import in_process_trajectory
 
-import tunnels
 from bee_sitl.cli import COMMANDS, _glue_negative_values, _parser
 from bee_sitl.cli.options import camera_default, camera_from_args
 from bee_sitl.config import build
@@ -273,21 +273,6 @@ def test_what_the_fleet_cannot_do_fails_before_any_child(capsys, monkeypatch, ex
 
 
 # ---- end to end ---------------------------------------------------------------------------------
-def in_process_trajectory(policy: str, tunnel: str, seed: int) -> np.ndarray:
-    """The env's own flight from the spawn ``seed`` draws (as tests/test_sitl.py)."""
-    from bee_sitl.env import BeeTunnelEnv
-    from bee_sitl.learning.actors import load_actor
-
-    actor = load_actor(policy)
-    start = tunnels.load(tunnel).sample_spawn(np.random.default_rng(seed), "test")
-    env = BeeTunnelEnv(tunnels=tunnel)
-    obs, info = env.reset(seed=0, options={"tunnel": tunnel, "position": start})
-    traj = [info["position"]]
-    while True:
-        obs, _, term, trunc, info = env.step(actor(obs[None], env.target[None])[0])
-        traj.append(info["position"])
-        if term or trunc:
-            return np.array(traj)
 
 
 def left_over(pattern: str) -> str:
@@ -317,7 +302,8 @@ def test_two_vehicles_in_lockstep_through_the_router(tmp_path: Path) -> None:
         assert (row["sysid"], row["seed"], row["outcome"], row["lost_frames"]) == \
             (int(vid), seed, "success", 0)
         assert f"vehicle {vid}: outcome: success" in res.stdout
-        flown, expected = np.array(row["trajectory"]), in_process_trajectory(policy, "basic", seed)
+        flown = np.array(row["trajectory"])
+        expected, _ = in_process_trajectory(policy, "basic", seed)
         assert len(flown) == len(expected) and np.abs(flown - expected).max() < 1e-3
         rec = read(mcap, vehicle=vid)
         assert rec.cut is None and rec.lost == 0

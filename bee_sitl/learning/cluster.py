@@ -70,7 +70,10 @@ def session(address: str = "auto", num_cpus: int | None = None) -> Iterator[Any]
         # answers: a crashed cluster's stale address would have ray.init retry for minutes.
         from ray._private.services import canonicalize_bootstrap_address
 
-        found = canonicalize_bootstrap_address("auto")
+        try:
+            found = canonicalize_bootstrap_address("auto")
+        except ConnectionError:  # Ray's word for "no cluster on this machine"
+            found = None
         address = found if found and _answers(found) else "local"
     if address == "local":
         ray.init(address="local", num_cpus=num_cpus, _node_ip_address="127.0.0.1", **quiet)
