@@ -85,12 +85,12 @@ def test_the_launcher_flies_the_camera_a_checkpoint_was_trained_on() -> None:
 
     from bee_sitl.camera import CameraConfig
     from bee_sitl.cli.options import add_camera_options, camera_from_args
-    from bee_sitl.flight.launch import _camera_args
+    from bee_sitl.flight.procs import camera_args
 
     trained = CameraConfig(width=64, height=48, log_magnitude=True, source="image",
                            estimator={"method": "dis", "preset": "fast", "scale": 2,
                                       "patch_stride": 3, "iterations": 0})
     parser = argparse.ArgumentParser()
     add_camera_options(parser)
-    args = parser.parse_args(_camera_args(asdict(trained)))
+    args = parser.parse_args(camera_args(asdict(trained)))
     assert camera_from_args(args, CameraConfig()) == trained

@@ -80,19 +80,28 @@ def timing(args: Any) -> list[str]:
     return ["--lockstep"] if args.lockstep else ["--speedup", str(args.speedup)]
 
 
-def sim_args(v: Vehicle, args: Any, endpoint: str, meta: dict[str, Any],
-             stats: Path) -> list[str]:
-    """``bee-sitl sim`` for vehicle ``v``: the one-vehicle launcher's options, with this
-    vehicle's id, system id, seed and port, as a client of the router."""
+def sim_command(v: Vehicle, args: Any, meta: dict[str, Any], links: list[str],
+                stats: Path | None) -> list[str]:
+    """``bee-sitl sim`` for vehicle ``v`` of a launch (``args``: a ``LaunchConfig``) flying
+    ``meta``'s checkpoint: its id, system id, seed and MAVLink port, then ``links`` (how it
+    joins Zenoh, a ground station's endpoint) and where it writes its timing. The one builder
+    of the sim's command line, for one vehicle (``launch.run``) and a fleet alike."""
     from bee_sitl.learning.checkpoint import env_kwargs
 
     return [*PY, "sim", "--tunnel", args.tunnel, "--mavlink", f"tcpin:127.0.0.1:{v.mavlink_port}",
-            *client(endpoint), "--home", ",".join(f"{x:.9g}" for x in args.home),
+            *links, "--home", ",".join(f"{x:.9g}" for x in args.home),
             "--start", args.start, "--seed", str(v.seed),
             "--airframe", env_kwargs(meta)["airframe"], "--vehicle", v.id,
             "--sysid", str(v.sysid), "--wind", ",".join(f"{x:.9g}" for x in args.wind),
-            "--gust", f"{args.gust:.9g}", "--quiet", "--stats", str(stats), *timing(args),
+            "--gust", f"{args.gust:.9g}", "--quiet",
+            *(["--stats", str(stats)] if stats else []), *timing(args),
             *camera_args(meta["env"]["camera"])]
+
+
+def sim_args(v: Vehicle, args: Any, endpoint: str, meta: dict[str, Any],
+             stats: Path) -> list[str]:
+    """A fleet's sim for vehicle ``v``: a client of the router at ``endpoint``."""
+    return sim_command(v, args, meta, client(endpoint), stats)
 
 
 def fly_args(v: Vehicle, args: Any, policy: str, endpoint: str, result: Path) -> list[str]:

@@ -21,11 +21,19 @@ import numpy as np
 
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
 from bee_sitl.flight.config import DEFAULT_HOME, parse_home
-from bee_sitl.flight.procs import Children, camera_args, free_port
+from bee_sitl.flight.fleet import (
+    PY,
+    Vehicle,
+    run_fleet,
+    sim_command,
+    stats_row,
+    timing,
+    write_stats,
+)
+from bee_sitl.flight.procs import Children, free_port
 from bee_sitl.frames import DEFAULT_VEHICLE, VEHICLE_OPTION, ZENOH_CONFIG_OPTION, parse_endpoint
 
 __all__ = ["Children", "LaunchConfig", "free_port", "main", "run"]  # free_port: tests' too
-_camera_args = camera_args  # its name here before procs held it (tests/test_onboard.py)
 
 
 @dataclass
@@ -107,21 +115,16 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
     """One closed-loop flight (``bee-sitl sitl`` and ``scripts/sitl.py``); bad input raises
     ValueError before any child starts, the flight's own failures are its exit status."""
     import tunnels
-    from bee_sitl.learning.checkpoint import default_policy, env_kwargs, read_meta
+    from bee_sitl.learning.checkpoint import default_policy, read_meta
 
     world = tunnels.load(args.tunnel)
     policy = args.policy or str(default_policy())
     meta = read_meta(policy)
     if args.vehicles > 1 or args.router is not None:
-        from bee_sitl.flight.fleet import run_fleet
-
         return run_fleet(args, prog, world, policy, meta)
 
-    cam = meta["env"]["camera"]
     mav, zen = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zen}"
-    py = [sys.executable, "-m", "bee_sitl.cli"]
-    timing = ["--lockstep"] if args.lockstep else ["--speedup", str(args.speedup)]
     zcfg = {role: ["--zenoh-config", path] if path else [] for role, path in (
         ("sim", args.zenoh_config), ("fly", args.zenoh_config_fly or args.zenoh_config),
         ("record", args.zenoh_config_record or args.zenoh_config))}
@@ -138,19 +141,13 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
     code = 1
     try:
         gcs = ["--mavlink", args.gcs] if args.gcs else []
-        sim = children.start([*py, "sim", "--tunnel", args.tunnel, "--mavlink",
-                              f"tcpin:127.0.0.1:{mav}", *gcs, "--zenoh-listen", endpoint,
-                              "--home", ",".join(f"{v:.9g}" for v in args.home),
-                              "--start", args.start, "--seed", str(args.seed),
-                              "--airframe", env_kwargs(meta)["airframe"], "--vehicle",
-                              args.vehicle,
-                              "--wind", ",".join(f"{v:.9g}" for v in args.wind),
-                              "--gust", f"{args.gust:.9g}",
-                              "--quiet", *timing, *zcfg["sim"], *camera_args(cam),
-                              *(["--stats", str(sim_stats)] if sim_stats else [])])
+        only = Vehicle(args.vehicle, 1, args.seed, mav)  # system id 1, as it always was
+        sim = children.start(sim_command(only, args, meta,
+                                         [*gcs, "--zenoh-listen", endpoint, *zcfg["sim"]],
+                                         sim_stats))
         recorder = None
         if args.record:
-            recorder = children.start([*py, "record", "--out", args.record, "--zenoh-connect",
+            recorder = children.start([*PY, "record", "--out", args.record, "--zenoh-connect",
                                        endpoint, "--key", f"bee/{args.vehicle}/**", "--quiet",
                                        *zcfg["record"]])
         print(f"{prog}: MAVLink tcp:127.0.0.1:{mav}"
@@ -158,11 +155,11 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
               + f", Zenoh {endpoint} (bee-sitl record/view --zenoh-connect {endpoint})",
               file=sys.stderr)
         if args.foxglove is not None:
-            children.start([*py, "view", "--zenoh-connect", endpoint, "--key",
+            children.start([*PY, "view", "--zenoh-connect", endpoint, "--key",
                             f"bee/{args.vehicle}/**", "--port", str(args.foxglove), "--quiet",
                             *zcfg["record"]])
             print(f"{prog}: Foxglove: open ws://127.0.0.1:{args.foxglove}", file=sys.stderr)
-        fly = children.start([*py, "fly", "--policy", policy, "--mavlink",
+        fly = children.start([*PY, "fly", "--policy", policy, "--mavlink",
                               f"tcp:127.0.0.1:{mav}", "--tunnel", args.tunnel,
                               "--zenoh-connect", endpoint, "--vehicle", args.vehicle,
                               "--result", str(result_file), *zcfg["fly"]])
@@ -191,11 +188,9 @@ def run(args: LaunchConfig, prog: str = "bee-sitl sitl") -> int:
         children.stop()
         result_file.unlink(missing_ok=True)
         if sim_stats is not None:  # the sim wrote its timing on the way out
-            from bee_sitl.flight.fleet import stats_row, write_stats
-
             sim = json.loads(sim_stats.read_text()) if sim_stats.stat().st_size else None
             write_stats(args.stats, [stats_row(args.vehicle, 1, args.seed, f"tcp:127.0.0.1:{mav}",
-                                               code, res, sim)], None, timing)
+                                               code, res, sim)], None, timing(args))
             sim_stats.unlink(missing_ok=True)
     return code
 
