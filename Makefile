@@ -10,7 +10,7 @@ STAMP   := $(VENV)/.installed
 RAY     ?= ray==2.61.0
 CLUSTER_STAMP := $(VENV)/.installed-cluster
 
-.PHONY: setup demo test test-fast lint bench clean
+.PHONY: setup demo test test-fast lint docs docs-serve bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -20,7 +20,7 @@ $(BIN)/python:
 # pymavlink and pyserial of its requirements, and its GUI ones would pull wxPython.
 $(STAMP): $(BIN)/python pyproject.toml Makefile
 	$(BIN)/pip install --quiet "$(TORCH)"
-	$(BIN)/pip install --quiet -e ".[test]"
+	$(BIN)/pip install --quiet -e ".[test,docs]"
 	$(BIN)/pip install --quiet --no-deps $(MAVPROXY)
 	touch $(STAMP)
 
@@ -48,6 +48,7 @@ demo: $(STAMP)
 
 test: $(TEST_DEPS)
 	$(BIN)/ruff check .
+	$(BIN)/mkdocs build --strict --quiet
 	$(BIN)/python -m pytest -q
 
 # Skip the long end-to-end tests locally (CI runs everything).
@@ -56,6 +57,14 @@ test-fast: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# The documentation site (mkdocs.yml): built with --strict, so a broken link or a page missing
+# from the navigation fails; served on loopback only.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict
+
+docs-serve: $(STAMP)
+	$(BIN)/mkdocs serve --dev-addr 127.0.0.1:8000
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/camera.py
