@@ -34,6 +34,28 @@ markdown_extensions:
 
 plugins:
   - search
+  # reference/cli.md, written at build time from the argparse parsers (cannot drift from --help)
+  - gen-files:
+      scripts:
+        - docs/gen_cli_reference.py
+  # The API reference from the docstrings. They are prose (no Google/NumPy sections), so they
+  # are not parsed: rendered as Markdown as written. Undocumented exported names (constants,
+  # dataclass fields) are shown too, with their values; underscored names are not.
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: ["."]
+          options:
+            docstring_style: null
+            show_source: false
+            members_order: source
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: true
+            signature_crossrefs: true
+            show_if_no_docstring: true
+            filters: ["!^_"]
 
 nav:
   - Home: index.md
@@ -61,3 +83,11 @@ nav:
       - The rooms: architecture.md
       - Design notes: design-notes.md
   - Contributing: contributing.md
+  - Reference:
+      - Command line: reference/cli.md
+      - API:
+          - tunnels: reference/api/tunnels.md
+          - vehicle: reference/api/vehicle.md
+          - bee_sitl.env: reference/api/env.md
+          - bee_sitl.task: reference/api/task.md
+          - bee_sitl.camera: reference/api/camera.md

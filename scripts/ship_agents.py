@@ -29,14 +29,19 @@ from bee_sitl.learning.checkpoint import (
 PACKAGE = Path(__file__).resolve().parents[1] / "bee_sitl"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
+def build_parser() -> argparse.ArgumentParser:
+    """The options, apart from main() so the docs' command-line reference can read them."""
+    ap = argparse.ArgumentParser(prog="ship_agents.py", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", default="runs/robust", help="a `bee-sitl train` --out folder")
     ap.add_argument("--set", default="robust", choices=tuple(AGENT_SETS),
                     help="which shipped set to (re)write")
     ap.add_argument("--out", help="folder to write (default: the set's package folder)")
-    args = ap.parse_args()
+    return ap
+
+
+def main() -> None:
+    args = build_parser().parse_args()
     run = Path(args.run)
     out = Path(args.out) if args.out else PACKAGE / AGENT_SETS[args.set]
     out.mkdir(parents=True, exist_ok=True)

@@ -31,19 +31,26 @@ def _tune(law: str, n: int, episodes: int, seed: int, refine: int) -> list[dict]
     return tune(law, n, episodes, seed, refine, on_candidate=say)
 
 
-def main() -> None:
-    from bee_sitl.learning.tune_laws import write_law
-
-    ap = argparse.ArgumentParser(description=__doc__,
+def build_parser() -> argparse.ArgumentParser:
+    """The options, apart from main() so the docs' command-line reference can read them."""
+    ap = argparse.ArgumentParser(prog="tune_laws.py", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--laws", default="centring,avoidance")
-    ap.add_argument("--candidates", type=int, default=48)
+    ap.add_argument("--laws", default="centring,avoidance",
+                    help="the laws to tune, comma-separated")
+    ap.add_argument("--candidates", type=int, default=48,
+                    help="candidates per law in the random stage, the law file's own first")
     ap.add_argument("--episodes", type=int, default=4, help="per training tunnel")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="draws the candidates and episodes")
     ap.add_argument("--refine", type=int, default=32,
                     help="candidates drawn around the random stage's best")
     ap.add_argument("--dry-run", action="store_true", help="report, do not write the files")
-    args = ap.parse_args()
+    return ap
+
+
+def main() -> None:
+    from bee_sitl.learning.tune_laws import write_law
+
+    args = build_parser().parse_args()
     laws = [s for s in args.laws.split(",") if s]
     jobs = min(len(laws), os.cpu_count() or 1)
     with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:

@@ -12,4 +12,4 @@ the airframe never loads pymavlink.
 from vehicle import airframe as _airframe
 from vehicle.airframe import *  # noqa: F403  (the airframe's names, listed once: its __all__)
 
-__all__ = list(_airframe.__all__)
+__all__ = [*_airframe.__all__]  # a list literal: griffe (the API reference) reads it
