@@ -62,6 +62,7 @@ nav:
   - Getting started: getting-started.md
   - The paper's experiment:
       - Experiment and results: experiment.md
+      - "Attention: SHAP": attention.md
       - Tunnels and camera: world.md
       - The airframe: airframe.md
       - The bee's own law: laws.md
