@@ -9,6 +9,9 @@ MAVPROXY ?= MAVProxy==1.8.75 pyserial==3.5
 STAMP   := $(VENV)/.installed
 RAY     ?= ray==2.61.0
 CLUSTER_STAMP := $(VENV)/.installed-cluster
+# The docs build without the two banners Material 9.7+ and a plugin print on every build
+# (MkDocs' future and Material's end of life: not warnings, no bearing on the site).
+MKDOCS  := NO_MKDOCS_2_WARNING=1 DISABLE_MKDOCS_2_WARNING=true $(BIN)/mkdocs
 
 .PHONY: setup demo test test-fast lint docs docs-serve bench clean
 
@@ -48,7 +51,7 @@ demo: $(STAMP)
 
 test: $(TEST_DEPS)
 	$(BIN)/ruff check .
-	$(BIN)/mkdocs build --strict --quiet
+	$(MKDOCS) build --strict --quiet
 	$(BIN)/python -m pytest -q
 
 # Skip the long end-to-end tests locally (CI runs everything).
@@ -61,10 +64,10 @@ lint: $(STAMP)
 # The documentation site (mkdocs.yml): built with --strict, so a broken link or a page missing
 # from the navigation fails; served on loopback only.
 docs: $(STAMP)
-	$(BIN)/mkdocs build --strict
+	$(MKDOCS) build --strict
 
 docs-serve: $(STAMP)
-	$(BIN)/mkdocs serve --dev-addr 127.0.0.1:8000
+	$(MKDOCS) serve --dev-addr 127.0.0.1:8000
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/camera.py

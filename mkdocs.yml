@@ -5,6 +5,9 @@ site_description: >-
 docs_dir: docs
 site_dir: build/site
 strict: true
+# the generator of reference/cli.md (gen-files runs it), not a page or a file of the site
+exclude_docs: |
+  gen_cli_reference.py
 
 # A page left out of the navigation, or a link to a page or anchor that does not exist, is a
 # warning, and --strict (make docs, make test) turns warnings into a failed build.
