@@ -9,7 +9,7 @@ until there are enough; the flight is timed
 separately. Prints the seconds, the additivity check and the finding's numbers (as JSON).
 --figures also writes the paper's figure, the per-agent figure and the animation. Agents that
 fly on estimated flow (--agents image) are also measured against the geometric flow's edges.
-The measured results are in README.md ("The finding, measured", "Benchmarks") and
+The measured results are in docs/attention.md and docs/benchmarks.md, and
 docs/design-notes.md ("SHAP: DeepExplainer's rules, batched").
 """
 

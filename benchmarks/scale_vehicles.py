@@ -100,7 +100,7 @@ def measure(vehicles: tuple[int, ...] = (1, 2, 4), policy: str | None = None,
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    """The rows as the README quotes them, with each fleet's total frame rate."""
+    """The rows as docs/router.md quotes them, with each fleet's total frame rate."""
     head = (f"{'N':>2} {'vehicle':>7}  {'lockstep':>9} {'frames/s':>9} {'x real':>7}  "
             f"{'real time':>9} {'median ms':>9} {'p99 ms':>7}  {'lost fly/rec/missing':>20}")
     lines = [head, "-" * len(head)]

@@ -3,8 +3,8 @@
 Kept apart from the SHAP engine because it needs none of it: it measures any attention maps
 (N, H, W) against the frames they explain — where the flow edges are (`flow_edges`), how much
 attention lies on and near them, how it correlates with the flow magnitude and follows the
-side with more flow. The numbers measured on the shipped agents are in README.md, produced by
-benchmarks/analyse.py.
+side with more flow. The numbers measured on the shipped agents are in docs/attention.md,
+produced by benchmarks/analyse.py.
 """
 
 from __future__ import annotations

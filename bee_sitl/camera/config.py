@@ -55,7 +55,8 @@ class EstimatorConfig:
     ``iterations`` (gradient-descent steps a patch) override the preset's (0 keeps it:
     ultrafast 4 and 12, fast 4 and 16, medium 3 and 25). The defaults, stride 5 with 16
     iterations on ultrafast, are about as accurate as ultrafast's own at 80×60 and cheaper:
-    what lets image flow train at a useful rate (README, ``benchmarks/flow_estimation.py``).
+    what lets image flow train at a useful rate (docs/image-flow.md,
+    ``benchmarks/flow_estimation.py``).
     """
 
     method: str = "dis"

@@ -248,7 +248,7 @@ def _refused(check: FrameCheck, what: str) -> None:
 
 def _note_source(frame: FlowFrame, trained_on: str) -> None:
     """One line when the frames' flow is not the kind the policy learnt on: it flies, but the
-    gap is measured (README, "Flying on flow from pictures") and a researcher should know."""
+    gap is measured (docs/image-flow.md) and a researcher should know."""
     made = frame.source_name
     estimated = made in ("image", "camera")
     if (trained_on == "image") != estimated:

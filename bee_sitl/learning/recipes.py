@@ -15,17 +15,17 @@ crosswind and gusts drawn per episode through JSBSim's atmosphere; 130 epochs (e
 of what it did when the recipe had 100: ``bee_sitl.learning.memory``). Validation, every 10th
 epoch from the 80th (the annealed rate's late epochs, where the best ones are), adds 64
 generated tunnels of its own set and the training tunnels in a steady crosswind from either
-side, and an epoch is only as good as the worst of the three. README.md has what each of these
-choices did (runs 1-9).
+side, and an epoch is only as good as the worst of the three. docs/experiment.md has what each
+of these choices did (runs 1-10).
 
 ``image`` makes agents that fly on flow estimated from pictures (``CameraConfig(source=
 "image")``): agent i starts from the shipped robust agent i and goes on with the robust
 recipe's tunnels, wind and replay for 60 epochs, on image flow, at its learning rate annealed
 to zero; validated (on image flow) every 5th epoch from the 20th. Starting from the
 geometric agents rather than from scratch takes 60 epochs instead of 130, at a step that costs
-several geometric ones (the picture and OpenCV's estimate; README "Throughput, one core"); the
-skills (centring, passing columns) carry over, what changes is the input (README "Flying
-on flow from pictures").
+several geometric ones (the picture and OpenCV's estimate; docs/image-flow.md, "Throughput");
+the skills (centring, passing columns) carry over, what changes is the input
+(docs/image-flow.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""What Foxglove shows of a recording, drawn with matplotlib (the README's figure).
+"""What Foxglove shows of a recording, drawn with matplotlib (docs/recording.md's figure).
 
 The file is decoded as a Foxglove viewer decodes it, from what the file itself carries:
 protobuf channels with mcap-protobuf-support's ``DecoderFactory`` (the FileDescriptorSets in

@@ -4,7 +4,7 @@ The yardstick for the airframe's fidelity is the real ArduCopter firmware, not o
 expectations: a recording of its response to 20 Hz velocity setpoints
 (``benchmarks/reference/``) is replayed here, setpoint for setpoint, and the horizontal
 velocities are compared where the firmware measured them. Shared by the fidelity benchmark,
-its test and the README figure, so the numbers quoted are the numbers checked.
+its test and the figure of docs/airframe.md, so the numbers quoted are the numbers checked.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The velocity step test: fly it, log it, measure it.
 
 Shared by the tests (tests/test_vehicle_*.py), the benchmark (benchmarks/airframe.py) and
-the README figure, so the numbers the docs quote are the numbers the tests check.
+the figure of docs/airframe.md, so the numbers the docs quote are the numbers the tests check.
 """
 
 from __future__ import annotations
