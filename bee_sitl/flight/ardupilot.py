@@ -26,6 +26,7 @@ import numpy as np
 
 import tunnels
 from bee_sitl.flight.config import DEFAULT_JSON_PORT, SimConfig
+from bee_sitl.flight.contact import Contact, airborne, log
 from bee_sitl.flight.publisher import FramePublisher
 from bee_sitl.scene import Scene
 
@@ -79,6 +80,7 @@ class JsonPhysics:
         self.restarts = 0  # frame_count went backwards
         self.refused_rates: set[int] = set()
         self.stopping = False
+        self.contact = Contact(self.scene, log("ardupilot", "ArduPilot"))  # it flies on
         self.reset()
 
     # ---- the vehicle ------------------------------------------------------------------------
@@ -90,25 +92,28 @@ class JsonPhysics:
         self.last_frame: int | None = None
         self.reply: bytes = b""
         self.steps = 0  # physics steps since the reset
-        self.crashed: str | None = None
-        self.min_clearance = math.inf
+        self.contact.reset()
         self.publish()
+
+    @property
+    def crashed(self) -> str | None:
+        """What the vehicle touched first since the reset, or None."""
+        return self.contact.crashed
+
+    @property
+    def min_clearance(self) -> float:
+        """Closest approach off the ground since the reset, m."""
+        return self.contact.min_clearance
 
     def publish(self) -> None:
         """One control period's frame: collisions by the scene's rule, camera, Zenoh."""
-        d, touched = self.scene.contact()
         s = self.quad.state
-        if not s.on_ground:
-            self.min_clearance = min(self.min_clearance, d)
-        if self.crashed is None and touched is not None:
-            self.crashed = touched
-            print(f"ardupilot: crashed into the {touched} at t={s.t:.2f} s (ArduPilot flies "
-                  "on; reported on the state channel)", file=sys.stderr, flush=True)
+        self.contact.check(s.position, s.t, counted=airborne(s))
         if self.out is not None:
             self.out.publish(s.t, s.position, s.velocity, s.euler, self.scene.render().obs,
                              {"tunnel": self.scene.tunnel.name, "source": "ardupilot",
                               "motor_commands": s.motor_commands.tolist(),
-                              "crashed": self.crashed, "frames_lost": self.lost})
+                              **self.contact.state(), "frames_lost": self.lost})
 
     def advance(self, steps: int) -> None:
         """``steps`` physics steps, publishing at every control-period boundary crossed."""

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from bee_sitl.flight.client import OwnHeartbeat
+from bee_sitl.flight.intervals import set_message_interval
 
 STREAM_US = 20_000  # ATTITUDE asked for at 50 Hz
 POSITION_US = 50_000  # LOCAL_POSITION_NED at 20 Hz: the pose is only reported
@@ -95,8 +96,7 @@ class VehicleLink:
         for msg_id, us in ((m.MAVLINK_MSG_ID_ATTITUDE, STREAM_US),
                            (m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, POSITION_US)):
             try:
-                self.conn.mav.command_long_send(*self._target, m.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                                0, msg_id, us, 0, 0, 0, 0, 0)
+                set_message_interval(self.conn.mav, *self._target, msg_id, us)
             except (OSError, ConnectionError):
                 return
 

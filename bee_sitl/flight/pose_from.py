@@ -40,6 +40,8 @@ from bee_sitl.camera import yaw_matrix
 from bee_sitl.config import parse_numbers
 from bee_sitl.flight.client import OwnHeartbeat
 from bee_sitl.flight.config import SimConfig
+from bee_sitl.flight.contact import BrakeLand, Contact, ModeCommand
+from bee_sitl.flight.intervals import set_message_interval
 from bee_sitl.flight.publisher import FramePublisher
 from bee_sitl.progress import interactive
 from bee_sitl.scene import Scene
@@ -49,11 +51,10 @@ FRAME_MS = 50  # a frame every 0.05 s of vehicle time: the task's control period
 STREAM_US = 20_000  # LOCAL_POSITION_NED and ATTITUDE at 50 Hz
 LINK_TIMEOUT_S = 5.0  # wall seconds without a HEARTBEAT: the link is lost
 CONNECT_TIMEOUT_S = 30.0
-STOPPED_SPEED = 0.2  # m/s: braked enough to land
-BRAKE_MAX_MS = 2000  # or LAND this long (vehicle time) after BRAKE whatever the speed
 SOURCE_SYSTEM = 255  # a ground station's id: accepted even with SYSID_ENFORCE
 SOURCE_COMPONENT = 192  # MAV_COMP_ID_ONBOARD_COMPUTER2 (fly is 191)
-BRAKE, LAND = int(Mode.BRAKE), int(Mode.LAND)  # ArduCopter's custom mode numbers
+BRAKE = ModeCommand("BRAKE", (int(Mode.BRAKE),))  # ArduCopter's custom mode numbers
+LAND = ModeCommand("LAND", (int(Mode.LAND),))
 EXIT_OK, EXIT_CONNECT, EXIT_LINK = 0, 3, 4
 
 
@@ -102,7 +103,10 @@ class PoseFrom:
     def __init__(self, url: str, scene: Scene, spawn: Sequence[float], vehicle: str,
                  listen: Sequence[str], link_timeout: float = LINK_TIMEOUT_S,
                  zenoh_config: str | None = None, zenoh_connect: Sequence[str] = (),
-                 zenoh_mode: str | None = None) -> None:
+                 zenoh_mode: str | None = None, brake: ModeCommand = BRAKE,
+                 land: ModeCommand = LAND) -> None:
+        """``brake``, ``land``: the two modes a virtual crash sends (ArduCopter's by default;
+        another autopilot numbers its modes otherwise)."""
         from pymavlink import mavutil
 
         self.mavutil = mavutil
@@ -120,10 +124,8 @@ class PoseFrom:
         self.next_ms: int | None = None  # vehicle time of the next frame
         self.last_ms: int | None = None
         self.first_ms: int | None = None
-        self.crashed: str | None = None
-        self.brake_ms: int | None = None  # vehicle time BRAKE was commanded
-        self.landing = False
-        self.clearance = math.inf
+        self.brake_land = BrakeLand(self.set_mode, brake, land, _say)
+        self.contact = Contact(scene, self.brake_land)
         self.frames = 0
         here = np.array([*self.spawn, -scene.tunnel.flight_height])  # compile the camera now
         scene.camera.render(scene.tunnel, here, np.eye(3), np.zeros(3))
@@ -158,11 +160,12 @@ class PoseFrom:
     def request_streams(self) -> None:
         m = self.mavutil.mavlink
         for msg_id in (m.MAVLINK_MSG_ID_ATTITUDE, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
-            self.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, STREAM_US)
+            set_message_interval(self.conn.mav, self.conn.target_system,
+                                 self.conn.target_component, msg_id, STREAM_US)
 
-    def set_mode(self, mode: int) -> None:
+    def set_mode(self, mode: ModeCommand) -> None:
         m = self.mavutil.mavlink
-        self.command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+        self.command(m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *mode.custom)
 
     # ---- the loop ---------------------------------------------------------------------------
     def run(self, duration: float = math.inf, progress: bool = False) -> int:
@@ -202,8 +205,7 @@ class PoseFrom:
             elif kind == "COMMAND_ACK" and msg.command == m.MAV_CMD_DO_SET_MODE:
                 if msg.result != m.MAV_RESULT_ACCEPTED:
                     _say(f"mode change refused (MAV_RESULT {msg.result})")
-                    if self.brake_ms is not None and not self.landing:
-                        self.land("BRAKE refused")
+                    self.brake_land.refused()
             elif kind == "LOCAL_POSITION_NED":
                 if self.pending is not None:  # its ATTITUDE never came: the latest one
                     self.on_position(self.pending)
@@ -217,7 +219,7 @@ class PoseFrom:
                 if progress and now - last_print > 1.0:
                     last_print = now
                     print(f"\rpose-from: t={msg.time_boot_ms / 1000:7.1f} s  "
-                          f"frames={self.frames}  clearance={self.clearance:5.2f} m",
+                          f"frames={self.frames}  clearance={self.contact.min_clearance:5.2f} m",
                           end="", file=sys.stderr, flush=True)
         return EXIT_OK
 
@@ -244,13 +246,9 @@ class PoseFrom:
             self.anchored = self.armed
         assert self.anchor is not None
         pos, vel, eul, R = self.anchor.map(p, v, euler)
-        if self.anchored:
-            self.check_collision(pos, t_ms)
-        if self.brake_ms is not None and not self.landing:
-            speed = math.hypot(msg.vx, msg.vy)
-            if speed < STOPPED_SPEED or t_ms - self.brake_ms >= BRAKE_MAX_MS:
-                self.land(f"stopped ({speed:.2f} m/s)" if speed < STOPPED_SPEED
-                          else f"still {speed:.2f} m/s after {BRAKE_MAX_MS / 1000:g} s")
+        if self.anchored:  # every sample counts: the vehicle is flown, wherever it is
+            self.contact.check(pos, t_ms / 1000.0)
+        self.brake_land.sample(t_ms, math.hypot(msg.vx, msg.vy))
         if self.next_ms is not None and t_ms < self.next_ms:
             return
         self.next_ms = (t_ms if self.next_ms is None else self.next_ms) + FRAME_MS
@@ -262,26 +260,10 @@ class PoseFrom:
         a = self.anchor
         self.out.publish(t_ms / 1000.0, pos, vel, eul, obs, {
             "source": "pose-from", "tunnel": scene.tunnel.name, "armed": self.armed,
-            "mode": self.conn.flightmode, "crashed": self.crashed, "anchored": self.anchored,
+            "mode": self.conn.flightmode, **self.contact.state(), "anchored": self.anchored,
             "anchor_ned": a.ned.tolist(), "anchor_yaw": a.yaw,
-            "vehicle_ned": p.tolist(), "min_clearance": self.clearance})
+            "vehicle_ned": p.tolist(), "min_clearance": self.contact.min_clearance})
         self.frames += 1
-
-    def check_collision(self, pos: np.ndarray, t_ms: int) -> None:
-        d, touched = self.scene.contact_at(pos)
-        self.clearance = min(self.clearance, d)
-        if touched is None or self.crashed is not None:
-            return
-        self.crashed = touched
-        self.brake_ms = t_ms
-        _say(f"virtual crash into {touched} at t={t_ms / 1000:.2f} s, x={pos[0]:.2f} "
-             f"y={pos[1]:.2f}: BRAKE")
-        self.set_mode(BRAKE)
-
-    def land(self, why: str) -> None:
-        self.landing = True
-        _say(f"{why}: LAND")
-        self.set_mode(LAND)
 
     def close(self) -> None:
         self.out.close()

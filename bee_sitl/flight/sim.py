@@ -16,7 +16,6 @@ subscriber that joined late still gets it.
 from __future__ import annotations
 
 import json
-import math
 import signal
 import sys
 import time
@@ -27,6 +26,7 @@ import numpy as np
 
 import tunnels
 from bee_sitl.flight.config import SimConfig
+from bee_sitl.flight.contact import Contact, armed_airborne, report
 from bee_sitl.flight.publisher import FramePublisher
 from bee_sitl.progress import interactive
 from bee_sitl.scene import Scene
@@ -58,8 +58,7 @@ class Sim:
                                   source=opt.camera.source, connect=opt.connect,
                                   mode=opt.zenoh_mode)
         self.lockstep = Lockstep(self.autopilot, resend=self.out.resend)
-        self.crashed: str | None = None
-        self.min_clearance = math.inf
+        self.contact = Contact(self.scene, report(self.autopilot))  # it disarms, says so
         self.stopping = False
         self.stalled_s = 0.0  # wall time the loop fell behind and did not make up (clock rule)
         # measurements for benchmarks/sitl.py: frame -> applied setpoint latency (speedup
@@ -74,16 +73,11 @@ class Sim:
         self.out.publish(s.t, s.position, s.velocity, s.euler, self.scene.render().obs,
                          {"tunnel": self.world.name, "armed": s.armed,
                           "mode": self.autopilot.mode, "phase": s.phase,
-                          "crashed": self.crashed, "stalled_s": round(self.stalled_s, 3)})
+                          **self.contact.state(), "stalled_s": round(self.stalled_s, 3)})
 
     def check_collision(self) -> None:
         s = self.quad.state
-        d, touched = self.scene.contact()
-        if s.armed and not s.on_ground:
-            self.min_clearance = min(self.min_clearance, d)
-        if self.crashed is None and touched is not None:
-            self.crashed = touched
-            self.autopilot.report_crash(touched)
+        self.contact.check(s.position, s.t, counted=armed_airborne(s))
 
     def run(self, progress: bool = True) -> int:
         dt = self.quad.control_period
@@ -167,6 +161,6 @@ def run(opt: SimConfig) -> int:
             Path(opt.stats).write_text(json.dumps({
                 "frames": sim.out.seq + 1, "latency_s": sim.latencies,
                 "following_sim_s": sim.follow_sim, "following_wall_s": sim.follow_wall,
-                "min_clearance": sim.min_clearance, "crashed": sim.crashed}))
+                "min_clearance": sim.contact.min_clearance, "crashed": sim.contact.crashed}))
         if progress:
             print(file=sys.stderr)
