@@ -73,7 +73,9 @@ nav:
       - Sim, autopilot and onboard process: flight-stack.md
       - The simulated autopilot: autopilot.md
       - What crosses Zenoh: frames.md
-  - Real firmware: ardupilot.md
+  - Real firmware:
+      - ArduPilot's SITL flying our world: ardupilot.md
+      - "PX4: fly over OFFBOARD": px4.md
   - Flow from pictures:
       - Flow from pictures: image-flow.md
       - A camera node for a real vehicle: flow-node.md

@@ -1,8 +1,10 @@
 """`bee-sitl fly`: the onboard process. Flow frames in (Zenoh), velocity setpoints out (MAVLink).
 
-It uses only what a real ArduCopter accepts — HEARTBEAT, DO_SET_MODE GUIDED, ARM_DISARM,
-NAV_TAKEOFF, SET_POSITION_TARGET_LOCAL_NED (velocity, type_mask 0x0DC7, LOCAL_NED) and
-NAV_LAND — so ``--mavlink`` pointed at a real autopilot or ArduPilot SITL needs no change.
+It speaks each autopilot's own protocol (``bee_sitl.flight.autopilots``; ``--autopilot``,
+by default read from the HEARTBEAT): ArduCopter's — DO_SET_MODE GUIDED, ARM_DISARM,
+NAV_TAKEOFF, SET_POSITION_TARGET_LOCAL_NED (velocity, type_mask 0x0DC7, LOCAL_NED), NAV_LAND —
+or PX4's OFFBOARD — setpoints streamed first, OFFBOARD, arm, climb on a position z, AUTO.LAND —
+so ``--mavlink`` pointed at a real autopilot, ArduPilot's or PX4's SITL needs no change.
 The task's rules are ``bee_sitl.task``'s, the env's own: the target velocity is integrated by
 ``Task.integrate`` and sent as the NED velocity of ``task.velocity_ned``, frames are stacked by
 ``FrameStack``, the action is ``deterministic_action`` (through ``learning.actors``: a
@@ -23,6 +25,7 @@ from typing import Any
 
 from bee_sitl.camera import CameraConfig
 from bee_sitl.config import option
+from bee_sitl.flight.autopilots import AUTOPILOTS, attach
 from bee_sitl.flight.client import (  # noqa: F401 (re-exported: fly's exit codes)
     EXIT_CONNECT,
     EXIT_FAILED,
@@ -67,7 +70,11 @@ class FlyConfig:
     policy: str | None = field(default=None, metadata=option(
         "checkpoint .zip or a flow law, bee-law[:NAME,K=V] (default: shipped agent 0)"))
     mavlink: str = field(default=DEFAULT_CLIENT_URL, metadata=option(
-        "the autopilot (pymavlink connection string)", parse=parse_mavlink_url))
+        "the autopilot (pymavlink connection string; PX4 SITL's offboard link: "
+        "udpin:127.0.0.1:14540)", parse=parse_mavlink_url))
+    autopilot: str = field(default="auto", metadata=option(
+        "the autopilot's protocol: ArduPilot's GUIDED or PX4's OFFBOARD (auto: as its "
+        "HEARTBEAT says)", choices=AUTOPILOTS))
     tunnel: str = field(default="basic", metadata=option(
         "tunnel whose goal line and bounds end the flight"))
     vehicle: str = field(default=DEFAULT_VEHICLE, metadata=option(**VEHICLE_OPTION))
@@ -84,7 +91,8 @@ class FlyConfig:
         "flight height in m (default: the tunnel's)", parse=float, positive=True))
     link_timeout: float = field(default=5.0, metadata=option(
         "seconds without a heartbeat before the link counts as lost", positive=True))
-    land: bool = field(default=True, metadata=option("do not land at the end of the flight"))
+    land: bool = field(default=True, metadata=option(
+        "do not land at the end of the flight (PX4: hold in AUTO.LOITER)"))
 
 
 @dataclass
@@ -124,7 +132,12 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
     height = world.flight_height if cfg.height is None else cfg.height
 
     key_bytes = None if cfg.signing_key is None else signing_key(cfg.signing_key)
-    link = Link(cfg.mavlink, signing_key=key_bytes)
+    link = Link(cfg.mavlink, signing_key=key_bytes, retry_closed=cfg.link_timeout)
+    try:
+        pilot = attach(link, cfg.autopilot)
+    except FlyError:
+        link.close()
+        raise
     frames: queue.Queue[FlowFrame] = queue.Queue()
     undecodable: list[str] = []
     session = open_session(zenoh_config(connect=list(cfg.zenoh_connect),
@@ -148,7 +161,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
         first = _first_frame(frames, check, link, cfg.link_timeout)  # all checks before take-off
         _note_source(first, CameraConfig(**cam).source)
         frames.put(first)
-        link.prepare(height)
+        pilot.prepare(height)
         target = task.initial_target()
         answered = -1
         t0: float | None = None
@@ -194,7 +207,7 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
                 break
             action = actor(stack.push(f.obs)[None], target[None])[0]
             target = task.integrate(target, action)
-            link.velocity(*velocity_ned(target), f.t)
+            pilot.velocity(*velocity_ned(target), f.t)
             answered = f.seq
             result.frames += 1
             cmd_pub.put(encode_json({"seq": f.seq, "t": f.t, "action": action.tolist(),
@@ -209,16 +222,16 @@ def fly(cfg: FlyConfig, task: Task | None = None, progress: bool = True) -> Flig
         if result.time == 0.0 and t0 is not None and result.trajectory:
             result.time = len(result.trajectory) * task.dt
         if cfg.land and result.outcome != Outcome.CRASH:
-            link.velocity(0.0, 0.0, 0.0)
-            link.land()
-            link.wait_for(lambda: not link.armed, 60.0, "landing (disarm on touchdown)")
+            pilot.finish()
+        elif not cfg.land:
+            pilot.hover()
     except BaseException as exc:  # any way out in the air: never abandon the vehicle
         if redraw:
             print(file=sys.stderr)
         redraw = False
         why = ("interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
                if isinstance(exc, FlyError) else f"{type(exc).__name__}: {exc}")
-        link.brake_and_land(why)
+        pilot.brake_and_land(why)
         raise
     finally:
         if redraw:
