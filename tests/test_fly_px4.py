@@ -38,6 +38,7 @@ from bee_sitl.flight.launch import free_port
 
 pytestmark = pytest.mark.timeout(120)
 M = mavutil.mavlink
+QUICK = {"COM_DISARM_LAND": 0.5, "MPC_LAND_SPEED": 1.5}  # a landing in 1.5 s, for time
 KEY = bytes(range(1, 33))
 PY = [sys.executable, "-m", "bee_sitl.cli"]
 
@@ -98,7 +99,7 @@ def test_offboard_is_refused_without_a_setpoint_stream_and_taken_with_one() -> N
 
 
 def test_fly_takes_off_holds_its_stream_while_waiting_and_lands_px4() -> None:
-    px4, port = standin(ground_z=0.4)  # the local origin need not be on the ground
+    px4, port = standin(ground_z=0.4, params=QUICK)  # the local origin: not on the ground
     link = Link(f"udpin:127.0.0.1:{port}", timeout=10)
     try:
         pilot = attach(link)
@@ -186,7 +187,7 @@ def test_an_autopilot_fly_does_not_speak_is_refused_in_one_line() -> None:
 
 
 def test_signing_with_px4_as_with_ardupilot() -> None:
-    px4, port = standin(key=KEY)
+    px4, port = standin(key=KEY, params=QUICK)
     link = Link(f"udpin:127.0.0.1:{port}", timeout=10)  # no key: PX4 drops its commands
     try:
         with pytest.raises(FlyError, match="give --signing-key") as err:
