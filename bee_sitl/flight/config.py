@@ -28,6 +28,7 @@ from vehicle import DEFAULT_AIRFRAME, Wind
 from vehicle.autopilot import DEFAULT_HOME, DEFAULT_URL
 
 DEFAULT_JSON_PORT = 9002  # where ArduPilot's JSON backend sends (SIM_JSON's control port)
+DEFAULT_HIL_PORT = 4560  # where PX4's simulator_mavlink connects (instance 0)
 
 
 def parse_home(text: str) -> tuple[float, float, float]:
@@ -95,15 +96,20 @@ class SimConfig:
     quiet: bool = field(default=False, metadata=option("no progress line"))
     home: tuple[float, float, float] = field(default=DEFAULT_HOME, metadata=option(
         "LAT,LON,ALT (deg, deg, m AMSL) of the tunnel's origin on the floor: what our autopilot's "
-        "GPS reports; give ArduPilot SITL the same with --home", parse=parse_home,
+        "GPS reports, and PX4's HIL GPS; give ArduPilot SITL the same with --home",
+        parse=parse_home,
         metavar="LAT,LON,ALT"))
     physics_for: str = field(default="bee-sitl", metadata=option(
-        "whose autopilot flies the airframe: bee-sitl (our simulated ArduCopter, on --mavlink) "
-        "or ardupilot (ArduPilot SITL through its JSON interface; our controller off)",
-        choices=("bee-sitl", "ardupilot")))
+        "whose autopilot flies the airframe: bee-sitl (our simulated ArduCopter, on --mavlink), "
+        "ardupilot (ArduPilot SITL through its JSON interface) or px4 (PX4 SITL through its "
+        "HIL simulator interface); with the last two our controller is off",
+        choices=("bee-sitl", "ardupilot", "px4")))
     json_port: int = field(default=DEFAULT_JSON_PORT, metadata=option(
         "with --physics-for ardupilot: the UDP port ArduPilot's JSON model sends to",
         minimum=1))
+    hil_port: int = field(default=DEFAULT_HIL_PORT, metadata=option(
+        "with --physics-for px4: the TCP port (127.0.0.1) PX4's simulator_mavlink connects "
+        "to, 4560 + its instance number", minimum=1))
     pose_from: str | None = field(default=None, metadata=option(
         "no physics: take the pose of the vehicle this autopilot reports (a MAVLink URL) "
         "and fly it through the tunnel virtually"))

@@ -134,8 +134,9 @@ class Sim:
 def run(opt: SimConfig) -> int:
     """The sim process: run until stopped or opt.duration; the timing stats on exit.
 
-    With ``--pose-from`` or ``--physics-for ardupilot`` another world loop runs instead (the
-    pose comes from a real vehicle, or ArduPilot drives the airframe); same frames on Zenoh.
+    With ``--pose-from`` or ``--physics-for ardupilot|px4`` another world loop runs instead
+    (the pose comes from a real vehicle, or ArduPilot's or PX4's SITL drives the airframe);
+    same frames on Zenoh.
     """
     if opt.pose_from:
         from bee_sitl.flight.pose_from import run as run_pose_from
@@ -145,6 +146,10 @@ def run(opt: SimConfig) -> int:
         from bee_sitl.flight.ardupilot import run as run_ardupilot
 
         return run_ardupilot(opt)
+    if opt.physics_for == "px4":
+        from bee_sitl.flight.px4 import run as run_px4
+
+        return run_px4(opt)
     sim = Sim(opt)
     progress = not opt.quiet and interactive()  # a log gets no carriage-return lines
 
