@@ -5,7 +5,9 @@ flies for real in an open field; its autopilot's telemetry (LOCAL_POSITION_NED a
 asked for at 50 Hz) says where it is; this process places it in a virtual tunnel and publishes
 the flow frames the scene's camera would see from there, on the same Zenoh keys as the sim,
 so ``bee-sitl fly`` (connected to the same autopilot) flies through obstacles that exist only
-here. A virtual collision puts the vehicle in BRAKE, then LAND once it has stopped.
+here. A virtual collision stops the vehicle, then lands it once it has stopped, in the
+autopilot's own modes, told apart by its HEARTBEAT: ArduCopter's BRAKE then LAND, PX4's
+AUTO.LOITER (its hold) then AUTO.LAND (docs/px4.md).
 
 The mapping (docs/ardupilot.md, "A virtual tunnel around a real vehicle"): the **anchor** is
 the first LOCAL_POSITION_NED received while the vehicle is armed (its take-off point and the
@@ -17,7 +19,8 @@ p0, yaw0 the anchor and Rz(yaw) the NED rotation about down (``bee_sitl.camera.y
     velocity = Rz(yaw0)ᵀ · v_ned,   R_tunnel_from_body = Rz(yaw0)ᵀ · R_ned_from_body
 
 so the tunnel's +x lies along the vehicle's heading at arming, and the height is the vehicle's
-own above the EKF origin (ArduPilot: the take-off point on the ground). A frame goes out every
+own above the EKF origin (ArduPilot: the take-off point on the ground; PX4: where its first
+GPS fix was, the ground under the vehicle before take-off). A frame goes out every
 0.05 s of the vehicle's clock (``time_boot_ms``), on the first position sample at or after
 each 50 ms mark.
 """
@@ -38,6 +41,7 @@ import numpy as np
 import tunnels
 from bee_sitl.camera import yaw_matrix
 from bee_sitl.config import parse_numbers
+from bee_sitl.flight.autopilots import PX4_AUTO, PX4_LAND, PX4_LOITER, px4_mode_name
 from bee_sitl.flight.client import OwnHeartbeat
 from bee_sitl.flight.config import SimConfig
 from bee_sitl.flight.contact import BrakeLand, Contact, ModeCommand
@@ -55,6 +59,9 @@ SOURCE_SYSTEM = 255  # a ground station's id: accepted even with SYSID_ENFORCE
 SOURCE_COMPONENT = 192  # MAV_COMP_ID_ONBOARD_COMPUTER2 (fly is 191)
 BRAKE = ModeCommand("BRAKE", (int(Mode.BRAKE),))  # ArduCopter's custom mode numbers
 LAND = ModeCommand("LAND", (int(Mode.LAND),))
+# PX4: DO_SET_MODE param2 the main mode, param3 the sub mode (px4_custom_mode.h); its hold
+PX4_HOLD = ModeCommand("AUTO.LOITER", (PX4_AUTO, PX4_LOITER))
+PX4_LANDING = ModeCommand("AUTO.LAND", (PX4_AUTO, PX4_LAND))
 EXIT_OK, EXIT_CONNECT, EXIT_LINK = 0, 3, 4
 
 
@@ -98,15 +105,16 @@ def _say(text: str) -> None:
 
 
 class PoseFrom:
-    """The loop: telemetry in, mapped pose and flow frames out, BRAKE/LAND on a crash."""
+    """The loop: telemetry in, mapped pose and flow frames out, stop and land on a crash."""
 
     def __init__(self, url: str, scene: Scene, spawn: Sequence[float], vehicle: str,
                  listen: Sequence[str], link_timeout: float = LINK_TIMEOUT_S,
                  zenoh_config: str | None = None, zenoh_connect: Sequence[str] = (),
-                 zenoh_mode: str | None = None, brake: ModeCommand = BRAKE,
-                 land: ModeCommand = LAND) -> None:
-        """``brake``, ``land``: the two modes a virtual crash sends (ArduCopter's by default;
-        another autopilot numbers its modes otherwise)."""
+                 zenoh_mode: str | None = None, brake: ModeCommand | None = None,
+                 land: ModeCommand | None = None) -> None:
+        """``brake``, ``land``: the two modes a virtual crash sends; by default the
+        autopilot's own, from its HEARTBEAT (PX4: AUTO.LOITER, AUTO.LAND; else ArduCopter's
+        BRAKE, LAND)."""
         from pymavlink import mavutil
 
         self.mavutil = mavutil
@@ -124,7 +132,10 @@ class PoseFrom:
         self.next_ms: int | None = None  # vehicle time of the next frame
         self.last_ms: int | None = None
         self.first_ms: int | None = None
-        self.brake_land = BrakeLand(self.set_mode, brake, land, _say)
+        self.modes_given = (brake, land)
+        self.brake_land = BrakeLand(self.set_mode, brake or BRAKE, land or LAND, _say)
+        self.px4 = False  # the vehicle's HEARTBEAT says MAV_AUTOPILOT_PX4
+        self.custom_mode = 0  # its last HEARTBEAT's
         self.contact = Contact(scene, self.brake_land)
         self.frames = 0
         here = np.array([*self.spawn, -scene.tunnel.flight_height])  # compile the camera now
@@ -145,12 +156,26 @@ class PoseFrom:
                 time.sleep(0.2)
         while not self.stop.is_set():
             hb = self.conn.wait_heartbeat(timeout=0.5)
-            if hb is not None:
+            if hb is not None and self.conn.probably_vehicle_heartbeat(hb):  # not a GCS's
                 self.armed = bool(hb.base_mode & self.mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.custom_mode = hb.custom_mode
+                self.identify(hb.autopilot)
                 return
             if time.monotonic() > deadline:
                 raise PoseFromError(f"--pose-from {self.url}: no heartbeat in {timeout:g} s",
                                     EXIT_CONNECT)
+
+    def identify(self, autopilot: int) -> None:
+        """PX4 or not, by HEARTBEAT.autopilot: its crash modes, unless given."""
+        self.px4 = autopilot == self.mavutil.mavlink.MAV_AUTOPILOT_PX4
+        if self.px4:
+            brake, land = self.modes_given
+            self.brake_land.brake = brake or PX4_HOLD
+            self.brake_land.land_mode = land or PX4_LANDING
+
+    def mode_name(self) -> str:
+        """The vehicle's flight mode as its autopilot names it (PX4: main.sub, AUTO.LOITER)."""
+        return px4_mode_name(self.custom_mode) if self.px4 else self.conn.flightmode
 
     def command(self, cmd: int, *params: float) -> None:
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
@@ -198,6 +223,7 @@ class PoseFrom:
                         and msg.autopilot != m.MAV_AUTOPILOT_INVALID:
                     last_hb = now
                     self.armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
+                    self.custom_mode = msg.custom_mode
             elif kind == "ATTITUDE":
                 self.attitude = msg
                 if self.pending is not None and msg.time_boot_ms >= self.pending.time_boot_ms:
@@ -260,7 +286,7 @@ class PoseFrom:
         a = self.anchor
         self.out.publish(t_ms / 1000.0, pos, vel, eul, obs, {
             "source": "pose-from", "tunnel": scene.tunnel.name, "armed": self.armed,
-            "mode": self.conn.flightmode, **self.contact.state(), "anchored": self.anchored,
+            "mode": self.mode_name(), **self.contact.state(), "anchored": self.anchored,
             "anchor_ned": a.ned.tolist(), "anchor_yaw": a.yaw,
             "vehicle_ned": p.tolist(), "min_clearance": self.contact.min_clearance})
         self.frames += 1
