@@ -48,3 +48,30 @@ def test_an_autopilot_that_goes_away_is_one_line(capsys) -> None:
     out = capsys.readouterr()
     assert out.err.count("fly: the autopilot closed the link") == 1
     assert "EOF" not in out.out + out.err
+
+
+def test_guided_is_asked_again_when_the_autopilot_leaves_it_while_arming(realtime_ap,
+                                                                          capsys) -> None:
+    """ArduCopter still initialising accepts GUIDED, then puts STABILIZE back when its init
+    ends, while arming is refused: fly, which took GUIDED for granted, armed in STABILIZE and
+    had its NAV_TAKEOFF refused (MAV_RESULT 4). Here the init's reset comes right after fly's
+    arming, on our simulated ArduCopter."""
+    from bee_sitl.flight.autopilots import ArduPilot
+    from vehicle.autopilot import Mode
+
+    link = Link(realtime_ap.urls[0].replace("tcpin:", "tcp:"), timeout=10.0)
+    arm = link.arm
+
+    def arm_then_init_resets_the_mode() -> None:
+        arm()
+        realtime_ap._flight.mode = Mode.STABILIZE  # ArduCopter's init: ModeReason INITIALISED
+
+    link.arm = arm_then_init_resets_the_mode
+    try:
+        ArduPilot(link).prepare(1.5)
+        assert link.mode == int(Mode.GUIDED) and link.armed
+        assert realtime_ap.mode == "GUIDED"
+    finally:
+        link.close()
+    err = capsys.readouterr().err
+    assert err.count("fly: the autopilot left GUIDED for mode 0 while arming") == 1

@@ -93,15 +93,22 @@ class ArduPilot(AutopilotProtocol):
     name = "ArduPilot"
 
     def prepare(self, height: float) -> None:
-        """GUIDED, armed, and airborne at height (takeoff only if on the ground)."""
+        """GUIDED, armed, and airborne at height (takeoff only if on the ground).
+
+        GUIDED is asked for again after arming if the autopilot left it meanwhile: a real
+        ArduCopter that is still initialising accepts GUIDED, then puts its boot mode back
+        when its init ends (ModeReason INITIALISED), while arming is still being refused.
+        """
         link = self.link
-        ack = link.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
-        if ack is None:
-            raise FlyError(NO_ANSWER, EXIT_CONNECT)
-        link.wait_for(lambda: link.mode == GUIDED, 10.0, "GUIDED mode")
+        self._guided()
         if not link.armed:
             link.arm()
             link.wait_for(lambda: link.armed, 10.0, "arming")
+            link.pump()
+            if link.mode != GUIDED:
+                print(f"fly: the autopilot left GUIDED for mode {link.mode} while arming; "
+                      "asking for GUIDED again", file=sys.stderr, flush=True)
+                self._guided()
         ext = M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
         link.wait_for(lambda: link.landed_state != 0, 5.0, "EXTENDED_SYS_STATE", refresh=ext)
         if link.landed_state == M.MAV_LANDED_STATE_ON_GROUND:
@@ -111,6 +118,13 @@ class ArduPilot(AutopilotProtocol):
             link.landed_state = 0
             link.wait_for(lambda: link.landed_state == M.MAV_LANDED_STATE_IN_AIR,
                           60.0, f"takeoff to {height:g} m", refresh=ext)
+
+    def _guided(self) -> None:
+        link = self.link
+        ack = link.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
+        if ack is None:
+            raise FlyError(NO_ANSWER, EXIT_CONNECT)
+        link.wait_for(lambda: link.mode == GUIDED, 10.0, "GUIDED mode")
 
     def velocity(self, vx: float, vy: float, t: float) -> None:
         self.link.velocity(vx, vy, t)
