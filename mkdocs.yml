@@ -75,7 +75,7 @@ nav:
       - What crosses Zenoh: frames.md
   - Real firmware:
       - ArduPilot's SITL flying our world: ardupilot.md
-      - "PX4: fly over OFFBOARD": px4.md
+      - "PX4: fly over OFFBOARD, our world as its simulator": px4.md
   - Flow from pictures:
       - Flow from pictures: image-flow.md
       - A camera node for a real vehicle: flow-node.md
