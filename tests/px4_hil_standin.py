@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 MODE_CUSTOM, MODE_ARMED, FLAG_LOCKSTEP = 1, 128, 1
 
 
-class PX4StandIn:
+class PX4HilStandIn:
     """Connects to the simulator at 127.0.0.1:port as PX4 does and plays its side."""
 
     def __init__(self, port: int, timeout: float = 10.0, connect_for: float = 20.0) -> None:

@@ -25,7 +25,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from px4_hil_standin import PX4StandIn
+from px4_hil_standin import PX4HilStandIn
 
 from bee_sitl.flight.config import SimConfig
 from bee_sitl.flight.hil_sensors import EARTH_RADIUS, GPS_UTC_EPOCH_US, magnetic_field
@@ -46,7 +46,7 @@ def free_port() -> int:
 
 @contextmanager
 def hil(opt: SimConfig | None = None, publish: bool = False, air: bool = False
-        ) -> Iterator[tuple[HilPhysics, PX4StandIn]]:
+        ) -> Iterator[tuple[HilPhysics, PX4HilStandIn]]:
     """The simulator serving in a thread (as fast as lockstep allows) and a stand-in
     connected to it, answering from its first HIL_SENSOR on; both closed after. ``air``:
     the vehicle hovering 1.5 m above the spawn instead (our test's own start: PX4 has none)."""
@@ -57,7 +57,7 @@ def hil(opt: SimConfig | None = None, publish: bool = False, air: bool = False
         phys.quad.set_motor_commands(HOVER)
     thread = threading.Thread(target=phys.serve, daemon=True)
     thread.start()
-    px = PX4StandIn(phys.port)
+    px = PX4HilStandIn(phys.port)
     try:
         yield phys, px
     finally:
@@ -135,7 +135,7 @@ def test_before_the_first_answer_the_sensors_flow_unanswered_from_4_ms() -> None
     phys = HilPhysics(replace(opt, speedup=50.0), hil_port=0, publish=False)
     thread = threading.Thread(target=phys.serve, daemon=True)
     thread.start()
-    px = PX4StandIn(phys.port)
+    px = PX4HilStandIn(phys.port)
     try:
         times = [px.next().time_usec for _ in range(18)]  # ~72 ms: PX4 still booting
         assert times == [PERIOD_US * (k + 1) for k in range(18)]
@@ -207,7 +207,7 @@ def test_closing_the_connection_restarts_at_the_spawn_and_at_4_ms() -> None:
         px.fly([0.7] * 4, 150)  # climbs off the floor
         assert phys.quad.state.position[2] < -0.2
         px.close()
-        px2 = PX4StandIn(phys.port)
+        px2 = PX4HilStandIn(phys.port)
         try:
             first = px2.next(timeout=5.0)
             assert first.time_usec == PERIOD_US
@@ -271,7 +271,7 @@ def test_touching_a_wall_is_reported_and_px4_flies_on(capsys: pytest.CaptureFixt
         phys.scene.tunnel = corridor(starboard_y=0.60)
         phys.spawn = np.array([-3.5, 0.30, -1.5])
         px.close()  # a new connection: the vehicle back at the (new) spawn
-        px2 = PX4StandIn(phys.port)
+        px2 = PX4HilStandIn(phys.port)
         try:
             px2.fly(IDLE, 20)  # past a control period: the contact check runs
             assert phys.crashed == "starboard wall"
@@ -324,7 +324,7 @@ def test_sim_physics_for_px4_serves_its_port_and_ends_cleanly_on_sigterm() -> No
         stderr=subprocess.PIPE, text=True)
     px = None
     try:
-        px = PX4StandIn(port, connect_for=60.0)
+        px = PX4HilStandIn(port, connect_for=60.0)
         px.fly(IDLE, 30)
         assert px.step(IDLE).time_usec % PERIOD_US == 0
         proc.send_signal(signal.SIGTERM)
