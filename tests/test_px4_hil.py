@@ -68,6 +68,12 @@ def hil(opt: SimConfig | None = None, publish: bool = False, air: bool = False
         assert not thread.is_alive()
 
 
+# warm_up: until "PX4" answers once, the sim sends sensors unanswered, paced; on a loaded
+# machine two may wait in the socket when the second step reads, and the stand-in answers the
+# newer, skipping one. From the sensor the second step answers on, every sensor waits for its
+# answer, so tests that count sensors start counting after two steps.
+
+
 def test_controls_become_the_esc_commands_in_order_and_clipped() -> None:
     assert esc_commands([0.5, 0.0, 1.2, -0.1, 0.9, 0.9]) == [0.5, 0.0, 1.0, 0.0]
     assert esc_commands([math.nan, 0.25, 0.5, 0.75]) == [0.0, 0.25, 0.5, 0.75]
@@ -75,6 +81,7 @@ def test_controls_become_the_esc_commands_in_order_and_clipped() -> None:
 
 def test_at_rest_on_the_floor_the_sensors_read_gravity_the_home_field_and_isa() -> None:
     with hil() as (phys, px):
+        px.fly(IDLE, 2)  # into lockstep (see warm_up)
         start = len(px.received)
         sensors = px.fly(IDLE, 250)  # 1 s
         spawn = phys.spawn
@@ -89,13 +96,18 @@ def test_at_rest_on_the_floor_the_sensors_read_gravity_the_home_field_and_isa() 
     # -65.8114 deg, declination 12.8931 deg: horizontal 0.580124 cos 65.8114 = 0.23778 G,
     # north 0.23778 cos 12.8931 = 0.23179, east 0.23778 sin 12.8931 = 0.05306,
     # down 0.580124 sin(-65.8114) = -0.52919
+    # Sensor n (time (n + 1) x 4 ms) carries the field when n is even (125 Hz) and the
+    # pressure when n is a multiple of 5 (50 Hz): read by the time each carries, as how many
+    # of 250 carry which depends on where the count starts (125 or 126, 50 or 51).
+    n = [s.time_usec // PERIOD_US - 1 for s in sensors]
+    assert n == list(range(n[0], n[0] + 250))
+    assert [bool(s.fields_updated & 0b111000000) for s in sensors] == [k % 2 == 0 for k in n]
+    assert [bool(s.fields_updated & (1 << 9)) for s in sensors] == [k % 5 == 0 for k in n]
     mags = [[s.xmag, s.ymag, s.zmag] for s in sensors if s.fields_updated & 0b111000000]
-    assert len(mags) == 125
     np.testing.assert_allclose(np.mean(mags, axis=0), [0.23179, 0.05306, -0.52919], atol=0.01)
     # barometer: ISA at the CG, 584.079 m: 1013.25 (1 - 0.0065 x 584.079 / 288.15)^5.2559
     # = 945.02 hPa, 15 - 0.0065 x 584.079 = 11.20 degC
     baro = [s for s in sensors if s.fields_updated & (1 << 9)]
-    assert len(baro) == 50
     assert np.mean([s.abs_pressure for s in baro]) == pytest.approx(945.02, abs=0.01)
     assert baro[-1].temperature == pytest.approx(11.20, abs=0.01)
     assert baro[-1].pressure_alt == pytest.approx(584.079, abs=0.002)
@@ -114,6 +126,7 @@ def test_at_rest_on_the_floor_the_sensors_read_gravity_the_home_field_and_isa() 
 
 def test_lockstep_time_moves_one_sensor_period_per_answer_and_never_without_one() -> None:
     with hil() as (phys, px):
+        px.step(IDLE)  # into lockstep (see warm_up)
         first = px.step(IDLE)
         times = [s.time_usec for s in px.fly(IDLE, 50)]
         assert times == [first.time_usec + PERIOD_US * (k + 1) for k in range(50)]
