@@ -22,13 +22,8 @@ import struct
 import sys
 from typing import Any
 
-import numpy as np
-
-import tunnels
 from bee_sitl.flight.config import DEFAULT_JSON_PORT, SimConfig
-from bee_sitl.flight.contact import Contact, airborne, log
-from bee_sitl.flight.publisher import FramePublisher
-from bee_sitl.scene import Scene
+from bee_sitl.flight.external import ExternalPhysics
 
 FRAME_RATE_HZ = 400  # our physics rate = ArduPilot's SIM_RATE_HZ (ardupilot-quad450.parm)
 # servo packets, little-endian (x86/ARM): magic, frame_rate, frame_count, pwm[16 | 32]
@@ -49,81 +44,39 @@ def esc_commands(pwm: tuple[int, ...]) -> list[float]:
     return [min(1.0, max(0.0, (p - PWM_MIN) / (PWM_MAX - PWM_MIN))) for p in pwm[:4]]
 
 
-class JsonPhysics:
+class JsonPhysics(ExternalPhysics):
     """The physics end of ArduPilot's JSON SITL protocol, on a UDP socket (127.0.0.1)."""
+
+    source, flier = "ardupilot", "ArduPilot"
 
     def __init__(self, opt: SimConfig, json_port: int | None = None,
                  publish: bool = True) -> None:
         """``opt``: a ``SimConfig`` (tunnel, camera, airframe, vehicle, listen, seed, spawn,
         start); ``json_port`` 0 binds a free port (``self.port`` tells which)."""
-        tunnel = tunnels.load(opt.tunnel)
-        self.scene = Scene(tunnel, opt.camera,
-                           airframe=opt.airframe,
-                           vehicle_params={"SIM_RATE_HZ": FRAME_RATE_HZ},
-                           wind=opt.wind_model(), seed=opt.seed)
-        self.quad = self.scene.quad
-        rng = np.random.default_rng(opt.seed)
-        self.spawn = tunnel.sample_spawn(rng, opt.spawn)
+        super().__init__(opt, FRAME_RATE_HZ, publish)
         self.air = opt.start == "air"
-        self.rate = round(self.quad.rate_hz)
-        self.decim = round(self.quad.control_period * self.rate)  # physics steps per frame out
         port = DEFAULT_JSON_PORT if json_port is None else json_port
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
         self.port: int = self.sock.getsockname()[1]
-        self.out = (FramePublisher(opt.vehicle, opt.listen, opt.zenoh_config,
-                                   connect=opt.connect, mode=opt.zenoh_mode)
-                    if publish else None)
         self.packets = 0  # servo packets answered (repeats included)
         self.lost = 0  # frames skipped by frame_count
         self.repeats = 0  # packets with the last frame_count again
         self.restarts = 0  # frame_count went backwards
         self.refused_rates: set[int] = set()
         self.stopping = False
-        self.contact = Contact(self.scene, log("ardupilot", "ArduPilot"))  # it flies on
         self.reset()
 
     # ---- the vehicle ------------------------------------------------------------------------
     def reset(self) -> None:
         """Back to the spawn (on the floor, or hovering at it with ``start="air"``), t = 0."""
-        p = self.spawn
-        self.quad.reset(position=(p[0], p[1], p[2] if self.air else 0.0),
-                        velocity=(0.0, 0.0, 0.0), yaw=0.0, on_ground=not self.air)
+        self.place(self.air)
         self.last_frame: int | None = None
         self.reply: bytes = b""
-        self.steps = 0  # physics steps since the reset
-        self.contact.reset()
         self.publish()
 
-    @property
-    def crashed(self) -> str | None:
-        """What the vehicle touched first since the reset, or None."""
-        return self.contact.crashed
-
-    @property
-    def min_clearance(self) -> float:
-        """Closest approach off the ground since the reset, m."""
-        return self.contact.min_clearance
-
-    def publish(self) -> None:
-        """One control period's frame: collisions by the scene's rule, camera, Zenoh."""
-        s = self.quad.state
-        self.contact.check(s.position, s.t, counted=airborne(s))
-        if self.out is not None:
-            self.out.publish(s.t, s.position, s.velocity, s.euler, self.scene.render().obs,
-                             {"tunnel": self.scene.tunnel.name, "source": "ardupilot",
-                              "motor_commands": s.motor_commands.tolist(),
-                              **self.contact.state(), "frames_lost": self.lost})
-
-    def advance(self, steps: int) -> None:
-        """``steps`` physics steps, publishing at every control-period boundary crossed."""
-        while steps > 0:
-            m = min(steps, self.decim - self.steps % self.decim)
-            self.quad.advance(m / self.rate)
-            self.steps += m
-            steps -= m
-            if self.steps % self.decim == 0:
-                self.publish()
+    def state(self) -> dict[str, Any]:
+        return {"frames_lost": self.lost}
 
     # ---- the protocol -----------------------------------------------------------------------
     def frame_steps(self, frame_rate: int) -> int:
@@ -200,9 +153,7 @@ class JsonPhysics:
 
     def close(self) -> None:
         self.sock.close()
-        if self.out is not None:
-            self.out.close()
-            self.out = None
+        super().close()
 
 
 def run(opt: SimConfig) -> int:

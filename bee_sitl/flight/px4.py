@@ -39,15 +39,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-import tunnels
 from bee_sitl.flight.config import DEFAULT_HIL_PORT, SimConfig
-from bee_sitl.flight.contact import Contact, airborne, log
+from bee_sitl.flight.external import ExternalPhysics
 from bee_sitl.flight.hil_sensors import HilSensors
-from bee_sitl.flight.publisher import FramePublisher
-from bee_sitl.scene import Scene
 from vehicle.autopilot.core import MAX_LAG_S
 
 PHYSICS_HZ = 500  # physics steps: whole numbers per sensor period (2) and control period (25)
@@ -66,8 +62,10 @@ def esc_commands(controls: Any) -> list[float]:
     return [min(1.0, max(0.0, float(c))) if math.isfinite(c) else 0.0 for c in controls[:4]]
 
 
-class HilPhysics:
+class HilPhysics(ExternalPhysics):
     """The simulator end of PX4's HIL protocol, on a TCP socket (127.0.0.1 only)."""
+
+    source, flier = "px4", "PX4"
 
     def __init__(self, opt: SimConfig, hil_port: int | None = None,
                  publish: bool = True) -> None:
@@ -76,16 +74,9 @@ class HilPhysics:
         if opt.start == "air":
             raise ValueError("--start air with --physics-for px4: PX4 boots disarmed on the "
                              "ground and takes off itself; leave --start out")
-        tunnel = tunnels.load(opt.tunnel)
-        self.scene = Scene(tunnel, opt.camera, airframe=opt.airframe,
-                           vehicle_params={"SIM_RATE_HZ": PHYSICS_HZ},
-                           wind=opt.wind_model(), seed=opt.seed)
-        self.quad = self.scene.quad
-        self.spawn = tunnel.sample_spawn(np.random.default_rng(opt.seed), opt.spawn)
+        super().__init__(opt, PHYSICS_HZ, publish)
         self.sensors = HilSensors(opt.home, seed=opt.seed)
-        self.rate = round(self.quad.rate_hz)
         self.per_sensor = self.rate // SENSOR_HZ  # physics steps per HIL_SENSOR
-        self.decim = round(self.quad.control_period * self.rate)  # physics steps per frame
         assert self.per_sensor * SENSOR_HZ == self.rate  # and a frame is 25 steps, 12.5 sensors
         self.speedup = opt.speedup
         port = DEFAULT_HIL_PORT if hil_port is None else hil_port
@@ -97,10 +88,6 @@ class HilPhysics:
         self.conn: socket.socket | None = None
         self.mav = mavlink.MAVLink(None, srcSystem=SOURCE[0], srcComponent=SOURCE[1])
         self.mav.robust_parsing = True
-        self.out = (FramePublisher(opt.vehicle, opt.listen, opt.zenoh_config,
-                                   source=opt.camera.source, connect=opt.connect,
-                                   mode=opt.zenoh_mode) if publish else None)
-        self.contact = Contact(self.scene, log("px4", "PX4"))  # PX4 flies on
         self.connections = 0
         self.sent = 0  # HIL_SENSOR messages since the last reset
         self.replies = 0  # HIL_ACTUATOR_CONTROLS received (all connections)
@@ -113,52 +100,20 @@ class HilPhysics:
     # ---- the vehicle ------------------------------------------------------------------------
     def reset(self) -> None:
         """Back to the spawn on the floor, motors stopped and ours to drive, t = 0."""
-        p = self.spawn
-        self.quad.reset(position=(p[0], p[1], 0.0), velocity=(0.0, 0.0, 0.0), yaw=0.0,
-                        on_ground=True)
+        self.place()
         self.quad.set_motor_commands([0.0] * 4)  # external mode from the start: PX4's ESCs
         self.scene.reset_camera()
-        self.steps = 0  # physics steps since the reset
         self.sent = 0
         self.answering = False  # PX4 has answered a HIL_SENSOR since the reset
-        self.contact.reset()
         self.publish()
-
-    @property
-    def crashed(self) -> str | None:
-        """What the vehicle touched first since the reset, or None."""
-        return self.contact.crashed
-
-    @property
-    def min_clearance(self) -> float:
-        """Closest approach off the ground since the reset, m."""
-        return self.contact.min_clearance
 
     @property
     def time_usec(self) -> int:
         """PX4's clock: physics time since the reset, µs, exact."""
         return self.steps * 1_000_000 // self.rate
 
-    def publish(self) -> None:
-        """One control period's frame: contact by the scene's rule, camera, Zenoh."""
-        s = self.quad.state
-        self.contact.check(s.position, s.t, counted=airborne(s))
-        if self.out is not None:
-            self.out.publish(s.t, s.position, s.velocity, s.euler, self.scene.render().obs,
-                             {"tunnel": self.scene.tunnel.name, "source": "px4",
-                              "armed": self.armed,
-                              "motor_commands": s.motor_commands.tolist(),
-                              **self.contact.state(), "stalled_s": round(self.stalled_s, 3)})
-
-    def advance(self, steps: int) -> None:
-        """``steps`` physics steps, publishing at every control-period boundary crossed."""
-        while steps > 0:
-            m = min(steps, self.decim - self.steps % self.decim)
-            self.quad.advance(m / self.rate)
-            self.steps += m
-            steps -= m
-            if self.steps % self.decim == 0:
-                self.publish()
+    def state(self) -> dict[str, Any]:
+        return {"armed": self.armed, "stalled_s": round(self.stalled_s, 3)}
 
     # ---- the protocol -----------------------------------------------------------------------
     def messages(self) -> bytes:
@@ -286,9 +241,7 @@ class HilPhysics:
             self.conn.close()
             self.conn = None
         self.server.close()
-        if self.out is not None:
-            self.out.close()
-            self.out = None
+        super().close()
 
 
 def run(opt: SimConfig) -> int:
