@@ -52,11 +52,12 @@ demo: $(STAMP)
 test: $(TEST_DEPS)
 	$(BIN)/ruff check .
 	$(MKDOCS) build --strict --quiet
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 3
 
-# Skip the long end-to-end tests locally (CI runs everything).
+# Skip the long tests locally (CI runs everything) but one end-to-end flight (marker smoke).
+# Three workers on two cores: half the tests' time is spent waiting on wall clocks.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n 3 -m "not slow or smoke"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -1,4 +1,5 @@
-"""Shared fixtures: tiny hand-made tunnels whose geometry makes expectations easy to derive."""
+"""Shared fixtures: tiny hand-made tunnels whose geometry makes expectations easy to derive;
+and the order and grouping of the tests that `pytest -n N` (make test, make test-fast) relies on."""
 
 from __future__ import annotations
 
@@ -24,6 +25,24 @@ def corridor(port_y: float = -50.0, starboard_y: float = 2.0, height: float = 30
         "spawn": {"train": {"x": [-4.0, -3.0], "y": [-0.5, 0.5]},
                   "test": {"x": [-4.0, -3.0], "y": [-0.2, 0.2]}},
     })
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Two rules for the parallel run (pyproject's addopts gives ``--dist loadgroup``).
+
+    Tests marked ``ray`` are one xdist group, run one after another on one worker: ``--ray``
+    alone (auto) joins whatever Ray instance runs on the machine (Ray finds them among the
+    processes, not by port), so a training test would join another test's local instance and
+    die with it when that test shut it down.
+
+    Slow tests come first: a worker that takes a long flight near the end would run it alone
+    while the other has nothing left; the many short ones fill in after them. The order is
+    otherwise the collection's (a stable sort).
+    """
+    for item in items:
+        if item.get_closest_marker("ray") is not None:
+            item.add_marker(pytest.mark.xdist_group("ray"))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
 @pytest.fixture

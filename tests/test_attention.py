@@ -145,6 +145,7 @@ def test_background_indices() -> None:
         background_indices(10, 11)
 
 
+@pytest.mark.slow
 def test_analyse_agents_in_parallel_equals_serial(flight: dict) -> None:
     f = np.concatenate([flight["frames"], flight["background"]])
     kw = {"background": 4, "sigma": 1.0, "seed": 1, "progress": False}

@@ -20,6 +20,7 @@ def noise_frames(n: int) -> np.ndarray:
     return np.random.default_rng(0).random((n, 3, 60, 80)).astype(np.float32)
 
 
+@pytest.mark.slow
 def test_workers_report_progress_per_agent_and_match_the_serial_run() -> None:
     f = noise_frames(5)
     seen: list[tuple[int, int, int]] = []

@@ -81,18 +81,34 @@ def test_a_pymavlink_script_flies_it_like_arducopter(sim):
                 break
         assert master.flightmode == "GUIDED" and master.motors_armed()
 
-        # fly east at 1 m/s for 2 s of vehicle time, streaming setpoints
-        start = master.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+        # fly east at 1 m/s for 2 s of vehicle time, streaming setpoints, counted from the first
+        # position after GUIDED took the setpoint, on the vehicle's clock (its
+        # POSITION_TARGET_LOCAL_NED, on request as in ArduCopter, says when): counted from when
+        # the script sent it, the few ms a loaded machine puts between two of its lines are a
+        # telemetry period at 8x
+        master.mav.command_long_send(master.target_system, master.target_component,
+                                     mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                     mavutil.mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+                                     100_000, 0, 0, 0, 0, 0)
+        taken = start = None
         while True:
             master.mav.set_position_target_local_ned_send(
                 0, master.target_system, master.target_component,
                 mavutil.mavlink.MAV_FRAME_LOCAL_NED, 0x0DC7,
                 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0)
-            pos = master.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
-            if pos.time_boot_ms - start.time_boot_ms >= 2000:
+            m = master.recv_match(type=["LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED"],
+                                  blocking=True, timeout=5)
+            if m.get_type() == "POSITION_TARGET_LOCAL_NED":
+                if taken is None and m.vy > 0.99:
+                    taken = m.time_boot_ms
+            elif taken is not None and start is None and m.time_boot_ms >= taken:
+                start = m
+            elif start is not None and m.time_boot_ms - start.time_boot_ms >= 2000:
+                pos = m
                 break
             time.sleep(0.01)
-        # the first setpoint lands up to a telemetry period late: 1.5-2.1 m less that slack
+        # 2 m at 1 m/s less the speed-up to it (1.40 m measured), and at most the 0.1 m of a
+        # target period more: from the script's own first send it was 1.31 m, 1.26 m when loaded
         assert 1.3 <= pos.y - start.y <= 2.1
         assert abs(pos.x - start.x) < 0.1 and abs(pos.z + 1.5) < 0.05
 

@@ -141,6 +141,8 @@ def _echo(n: int, fail: bool, queue) -> int:
     return n * 10
 
 
+@pytest.mark.slow
+@pytest.mark.ray
 def test_a_local_instance_listens_on_loopback_only_and_leaves_nothing_behind() -> None:
     ray = need_ray()
     from ray import cloudpickle
@@ -183,6 +185,7 @@ TINY = ["--agents", "2", "--epochs", "2", "--steps-per-epoch", "64", "--tunnels"
 
 
 @pytest.mark.slow
+@pytest.mark.ray
 def test_training_on_ray_gives_the_local_checkpoints_bit_for_bit(tmp_path) -> None:
     import torch
 
@@ -213,6 +216,7 @@ def test_training_on_ray_gives_the_local_checkpoints_bit_for_bit(tmp_path) -> No
 
 
 @pytest.mark.slow
+@pytest.mark.ray
 def test_sigterm_stops_ray_and_its_tasks(tmp_path) -> None:
     need_ray()
     proc = subprocess.Popen(
@@ -270,6 +274,7 @@ def test_a_head_that_does_not_answer_is_one_line(tmp_path, capsys) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.ray
 def test_joining_a_head_started_with_ray_start_leaves_it_running(tmp_path) -> None:
     """The cluster path: `ray start --head` (on loopback, as docs/cluster.md has it for one
     machine), `bee-sitl eval --ray HOST:PORT` joins it, and leaves it up when done."""
@@ -326,6 +331,7 @@ def _evals(tmp_path: Path, extra: list[str]) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test_many_checkpoints_give_the_rows_of_their_own_evals(tmp_path) -> None:
     import json
 
@@ -351,6 +357,7 @@ def test_many_checkpoints_give_the_rows_of_their_own_evals(tmp_path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.ray
 def test_many_checkpoints_on_ray_give_the_local_rows(tmp_path) -> None:
     need_ray()
     assert _evals(tmp_path, ["--ray", "local"]) == _evals(tmp_path, [])

@@ -164,6 +164,7 @@ def _list_answered(mp: MavProxy, command: str, items: str, problems: list[str]) 
         problems.append(f"'{command}': {got[2].group(1)} {items} announced, never all received")
 
 
+@pytest.mark.slow
 def test_mavproxy_connects_fetches_parameters_and_lists_plans(realtime_ap: Autopilot) -> None:
     vehicle = realtime_ap
     port = int(vehicle.urls[0].rsplit(":", 1)[1])

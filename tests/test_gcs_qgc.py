@@ -97,6 +97,7 @@ def check_first_minute(r: QgcResult) -> None:
                     + "\n  ".join(problems) + "\n\n" + r.summary(), pytrace=False)
 
 
+@pytest.mark.slow
 def test_qgc_connect_and_one_stream_watchdog_period(vehicle_port: int) -> None:
     """The connect sequence, then one period of the APM plugin's 10 s stream watchdog: long
     enough to see every streamed item and any re-request of the stream rates."""

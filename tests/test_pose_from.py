@@ -115,6 +115,7 @@ class Client:
             self.pump(0.02)
 
 
+@pytest.mark.slow
 def test_a_real_vehicle_flies_a_virtual_tunnel_and_brakes_at_a_virtual_column(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import zenoh

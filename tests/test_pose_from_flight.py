@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from bee_sitl.flight.launch import free_port
+from bee_sitl.flight.procs import free_ports
 from bee_sitl.learning.checkpoint import shipped_agents
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
@@ -24,8 +24,8 @@ PY = [sys.executable, "-m", "bee_sitl.cli"]
 
 
 def test_a_shipped_agent_reaches_the_goal_through_the_virtual_tunnel(tmp_path: Path) -> None:
-    mav = free_port()
-    vehicle_zenoh, virtual_zenoh = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    mav, *zenoh_ports = free_ports(3)  # distinct: two probes may get one port
+    vehicle_zenoh, virtual_zenoh = (f"tcp/127.0.0.1:{p}" for p in zenoh_ports)
     result = tmp_path / "fly.json"
     procs: list[subprocess.Popen] = []
 

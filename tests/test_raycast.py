@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from conftest import corridor
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
@@ -104,6 +105,7 @@ def march(t: tunnels.Tunnel, o: np.ndarray, d: np.ndarray, max_range: float) -> 
     return float(ts[idx[0]]) if len(idx) else max_range
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31), az=st.floats(-math.pi, math.pi),
        el=st.floats(-1.2, 1.2), frac=st.floats(0.1, 0.9), h=st.floats(0.3, 2.8))

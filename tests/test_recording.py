@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import pytest
 
 from bee_sitl.flight.launch import free_port
 from bee_sitl.frames import FlowFrame, encode_json, zenoh_config
-from bee_sitl.recording.reader import read
+from bee_sitl.recording.reader import read, topic_counts
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -67,6 +68,26 @@ def start_recorder(out: Path, endpoint: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+# The open chunk (writer.CHUNK_SIZE: about two flow frames) is all a live file does not show yet.
+OPEN_CHUNK_FRAMES = 2
+
+
+def wait_written(out: Path, n: int, timeout: float = 60.0) -> None:
+    """Until the recorder's file shows all but the open chunk of ``n`` frames (each finished
+    chunk is flushed as it closes; topic_counts reads the file as it grows), then half a
+    second for those last few: what follows on the link was sent before the wait began and
+    takes the recorder milliseconds. A fixed sleep from the last put instead fails on a busy
+    machine: after 1 s the recorder had written 247 of 300 frames."""
+    deadline, have = time.monotonic() + timeout, 0
+    while have < n - OPEN_CHUNK_FRAMES:
+        assert time.monotonic() < deadline, f"the recorder wrote {have} of {n} frames"
+        time.sleep(0.05)
+        # topic_counts lets lz4 fail on a chunk still being written (RuntimeError): count again
+        with contextlib.suppress(RuntimeError):
+            have = topic_counts(out).get("bee/t/flow", 0)
+    time.sleep(0.5)
+
+
 def test_frames_read_back_bit_identical_with_complete_sequence(tmp_path: Path) -> None:
     pub, out = Publisher(), tmp_path / "run.mcap"
     rec = start_recorder(out, pub.endpoint)
@@ -75,7 +96,7 @@ def test_frames_read_back_bit_identical_with_complete_sequence(tmp_path: Path) -
         sent = frames(300)
         pub.put(sent)
         pub.put(sent[-1:])  # a lockstep re-send: recorded once
-        time.sleep(1.0)
+        wait_written(out, 300)
         rec.send_signal(signal.SIGTERM)
         assert rec.wait(30) == 0
         err = rec.stderr.read()
@@ -101,7 +122,7 @@ def test_a_sequence_gap_is_counted_and_reported(tmp_path: Path) -> None:
     try:
         pub.wait_for_subscriber()
         pub.put(frames(50, skip=(10, 11, 30)))
-        time.sleep(1.0)
+        wait_written(out, 47)
         rec.send_signal(signal.SIGINT)
         code = rec.wait(30)
         err = rec.stderr.read()
@@ -120,10 +141,13 @@ def test_a_killed_recorder_leaves_a_readable_file(tmp_path: Path) -> None:
     try:
         pub.wait_for_subscriber()
         pub.put(sent)
-        time.sleep(1.0)
+        wait_written(out, 200)
         rec.send_signal(signal.SIGKILL)
         rec.wait(10)
     finally:
+        if rec.poll() is None:  # a failed wait: never leave the recorder running
+            rec.kill()
+            rec.wait()
         pub.close()
     r = read(out)
     assert r.cut is not None and "recorder killed" in r.cut

@@ -21,7 +21,7 @@ import pytest
 
 import tunnels
 from bee_sitl.env import BeeTunnelEnv
-from bee_sitl.flight.launch import free_port
+from bee_sitl.flight.procs import free_ports
 from bee_sitl.learning.actors import load_actor
 from bee_sitl.learning.checkpoint import shipped_agents
 
@@ -33,7 +33,7 @@ class Stack:
     """A sim and (optionally) a fly process on free ports; always ended by stop()."""
 
     def __init__(self, tmp: Path, *sim_args: str) -> None:
-        self.mav, zen = free_port(), free_port()
+        self.mav, zen = free_ports(2)  # two probes may get one port: never both
         self.endpoint = f"tcp/127.0.0.1:{zen}"
         self.result = tmp / "fly.json"
         self.procs: list[subprocess.Popen] = []
@@ -84,7 +84,8 @@ def in_process_trajectory(policy: Path | str, tunnel: str, seed: int) -> tuple[n
             return np.array(traj), info["outcome"]
 
 
-@pytest.mark.parametrize("which", ["agent", "flow law"])
+# the agent's flight is make test-fast's one end-to-end flight (smoke): sim and fly as processes
+@pytest.mark.parametrize("which", [pytest.param("agent", marks=pytest.mark.smoke), "flow law"])
 def test_lockstep_over_mavlink_and_zenoh_reproduces_the_env(tmp_path: Path, agent: Path,
                                                             which: str) -> None:
     policy = agent if which == "agent" else "bee-law:avoidance"
@@ -136,7 +137,11 @@ def test_killing_the_policy_stops_the_vehicle_and_the_sim_keeps_answering(
                                   0, 0, 0, 0, 0)
 
         def speed() -> float:
+            """The newest sample's: the stream (40 a wall second) outruns these looks, and a
+            sample read in turn was seconds old once fly, slow to start, took off."""
             m = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+            while (newer := gcs.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
+                m = newer
             return float(np.hypot(m.vx, m.vy)) if m else 0.0
 
         wait_for(lambda: speed() > 0.8, 90, "the agent to fly")
@@ -298,7 +303,7 @@ def test_sitl_foxglove_and_a_ground_station_join_the_flight(tmp_path: Path) -> N
     from websockets.sync.client import connect
 
     script = Path(__file__).resolve().parents[1] / "scripts" / "sitl.py"
-    port, gcs_port = free_port(), free_port()
+    port, gcs_port = free_ports(2)
     p = launch(script, "--speedup", "1", "--tunnel", "empty", "--vehicle", "fx1", "--foxglove",
                str(port), "--out", str(tmp_path), "--gcs", f"tcpin:127.0.0.1:{gcs_port}",
                "--home", "47,8,500")

@@ -111,6 +111,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 @pytest.mark.slow
+@pytest.mark.ray  # its second half on Ray, where installed
 def test_a_sweep_trains_summarises_and_resumes(tmp_path, capsys) -> None:
     spec = """
         [base]

@@ -225,6 +225,7 @@ def test_sigterm_stops_the_workers_too(tmp_path: Path) -> None:
                 os.kill(w, signal.SIGKILL)
 
 
+@pytest.mark.slow
 def test_parallel_evaluation_runs_the_same_episodes() -> None:
     from bee_sitl.learning.actors import model_actor
     from bee_sitl.learning.checkpoint import default_policy, env_kwargs, load_policy

@@ -23,7 +23,8 @@ SKIP = shutil.ignore_patterns(".git", ".venv", "runs", "figures", "build", "dist
                               "__pycache__", ".pytest_cache", ".ruff_cache", ".hypothesis",
                               "*.mcap")
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
+# one xdist worker (--dist loadgroup) runs the module, so the wheel is built and installed once
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400), pytest.mark.xdist_group("wheel")]
 
 
 @pytest.fixture(scope="module")
@@ -80,13 +81,14 @@ def test_the_main_job_flies_from_the_installed_wheel(installed: Path, tmp_path: 
         script = tmp_path / "sitl.py"
         shutil.copy(ROOT / "scripts" / "sitl.py", script)
         cmd = [str(script)]
+    vehicle = {"console script": "w1", "scripts/sitl.py": "w2"}[entry]  # each its own pgrep
     res = run_installed(installed, tmp_path, *cmd, "--lockstep",
                         "--start", "air", "--tunnel", "basic", "--seed", "4", "--vehicle",
-                        "w1", "--out", "figs")
+                        vehicle, "--out", "figs")
     assert res.returncode in (0, 1), res.stderr  # 1: the agent crashed; the stack still ran
     assert "outcome: " in res.stdout and "min clearance" in res.stdout
     assert (tmp_path / "figs" / "sitl_basic.png").is_file()
-    left = subprocess.run(["pgrep", "-f", "bee_sitl.cli (sim|fly) .*--vehicle w1"],
+    left = subprocess.run(["pgrep", "-f", f"bee_sitl.cli (sim|fly) .*--vehicle {vehicle}"],
                           capture_output=True, text=True)
     assert left.stdout.strip() == ""
 
