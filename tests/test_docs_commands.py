@@ -2,11 +2,12 @@
 and the blocks marked runnable run on a fresh home folder.
 
 A fenced block is runnable when the line before it is ``<!-- runnable -->`` (run in a fresh
-working folder and home) or ``<!-- runnable: isolated -->`` (also in its own network, process
-and /tmp namespaces, as a machine that has never run the tool: Ray's blocks, whose ``ray
-stop`` stops every Ray of the machine it can see). Every other command of a shell block is
-checked without running: its subcommand, script or make target exists and each ``--flag`` it
-passes is one its parser has, so a renamed option fails here rather than for a reader.
+working folder and home) or ``<!-- runnable: isolated -->`` (also in network, process and
+mount namespaces of its own, with a fresh /tmp/ray, as a machine that has never run Ray: Ray's
+blocks, whose ``ray stop`` stops every Ray of the machine it can see). Every other command of
+a shell block is checked without running: its subcommand, script or make target exists and
+each ``--flag`` it passes is one its parser has, so a renamed option fails here rather than
+for a reader.
 """
 
 from __future__ import annotations
@@ -245,8 +246,10 @@ def test_runnable_block_runs_on_a_fresh_machine(block: Block, tmp_path: Path) ->
     if block.runnable == "isolated":
         if os.geteuid() != 0 or shutil.which("unshare") is None:
             pytest.skip("an isolated block needs root's unshare (as CI has)")
-        script = ("set -euo pipefail\nmount -t tmpfs tmpfs /tmp\nip link set lo up\n"
-                  + _fresh_prelude("/tmp/fresh") + block.text)
+        # Ray's own temp folder fresh too (its sessions, the last cluster started here); not
+        # all of /tmp, where the checkout and its .venv may be
+        script = ("set -euo pipefail\nmkdir -p /tmp/ray\nmount -t tmpfs tmpfs /tmp/ray\n"
+                  "ip link set lo up\n" + _fresh_prelude(str(tmp_path)) + block.text)
         argv = ["unshare", "--net", "--pid", "--fork", "--mount", "--mount-proc",
                 "bash", "-c", script]
     else:
