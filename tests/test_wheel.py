@@ -68,6 +68,23 @@ def test_the_wheel_carries_the_data_the_main_job_reads(installed: Path, tmp_path
     assert int(robust) == 4 and int(bench) == 64  # the robust set, the generated benchmark
 
 
+def test_the_wheel_carries_the_firmware_data(installed: Path, tmp_path: Path) -> None:
+    """What sim --physics-for px4 and --physics-for ardupilot read: the home's magnetic field,
+    PX4's parameter file for the quad450 (its 4 rotors) and ArduPilot's."""
+    res = run_installed(installed, tmp_path, "-c",
+                        "from bee_sitl.flight.hil_sensors import magnetic_field;"
+                        "from bee_sitl.flight.px4_params import PARAM_FILE, load;"
+                        "from vehicle.airframe import ROOT_DIR;"
+                        "from vehicle.autopilot import DEFAULT_HOME;"
+                        "print(PARAM_FILE); print(load()['CA_ROTOR_COUNT']);"
+                        "print(magnetic_field(DEFAULT_HOME).strength_gauss > 0);"
+                        "print((ROOT_DIR / 'ardupilot-quad450.parm').is_file())")
+    assert res.returncode == 0, res.stderr
+    where, rotors, field, ardupilot = res.stdout.split()
+    assert Path(where).is_relative_to(installed)
+    assert (rotors, field, ardupilot) == ("4", "True", "True")
+
+
 @pytest.mark.parametrize("entry", ["console script", "scripts/sitl.py"])
 def test_the_main_job_flies_from_the_installed_wheel(installed: Path, tmp_path: Path,
                                                      entry: str) -> None:
