@@ -96,6 +96,15 @@ def _descendants(pid: int) -> set[int]:
     return out
 
 
+def _command(pid: int) -> str:
+    """The process's executable name (its command line's first word, without the folder)."""
+    try:
+        argv0 = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0", 1)[0]
+    except OSError:
+        return ""
+    return Path(argv0.decode(errors="replace")).name
+
+
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -305,7 +314,11 @@ def test_joining_a_head_started_with_ray_start_leaves_it_running(tmp_path) -> No
             rows[len(extra)] = out.read_text()
         assert rows[0] == rows[2]
         ours = _descendants(head.pid)
-        assert ours and all(_alive(p) for p in ours)  # joined, not started: still up
+        # joined, not started: the head's GCS and raylet still up (a worker process of the
+        # head may come and go meanwhile, as Ray's pool prestarts and retires them)
+        core = {p for p in ours if _command(p) in ("gcs_server", "raylet")}
+        assert {_command(p) for p in core} == {"gcs_server", "raylet"}
+        assert head.poll() is None and all(_alive(p) for p in core)
         assert not [(p, str(a)) for p, a in _listening(ours) if not _loopback(a)]
         head.send_signal(signal.SIGTERM)
         head.wait(timeout=60)
