@@ -11,9 +11,10 @@ from __future__ import annotations
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -155,33 +156,42 @@ def test_two_identical_runs_give_bit_identical_replies() -> None:
     assert runs[0] == runs[1]
 
 
-def test_flow_frames_and_state_arrive_on_zenoh() -> None:
+def zenoh_frames(phys: Any, endpoint: str, vehicle: str, fly: Callable[[], object],
+                 want: int = 10) -> tuple[list[FlowFrame], list[bytes]]:
+    """The flow frames and states a firmware physics publishes while ``fly()`` drives it
+    (``want`` frames at least, within 10 s), heard by a Zenoh subscriber at ``endpoint``
+    that matched before the first: shared by the ArduPilot and PX4 physics' tests."""
     import zenoh
 
+    flows: list[FlowFrame] = []
+    states: list[bytes] = []
+    session = zenoh.open(zenoh_config(connect=[endpoint]))
+    try:
+        subs = [session.declare_subscriber(f"bee/{vehicle}/flow", lambda s: flows.append(
+            FlowFrame.decode(s.payload.to_bytes(), s.attachment.to_bytes()))),
+                session.declare_subscriber(f"bee/{vehicle}/state",
+                                           lambda s: states.append(s.payload.to_bytes()))]
+        deadline = time.monotonic() + 20
+        while not phys.out._flow.matching_status.matching:
+            assert time.monotonic() < deadline, "no subscriber matched"
+            time.sleep(0.05)
+        fly()
+        deadline = time.monotonic() + 10
+        while len(flows) < want and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        session.close()
+    return flows, states
+
+
+def test_flow_frames_and_state_arrive_on_zenoh() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     opt = replace(SimConfig(tunnel="basic", start="air", quiet=True), vehicle="apj",
                   listen=(endpoint,))
-    flows: list[FlowFrame] = []
-    states: list[bytes] = []
     with physics(opt, publish=True) as (phys, ap):
-        session = zenoh.open(zenoh_config(connect=[endpoint]))
-        try:
-            subs = [session.declare_subscriber("bee/apj/flow", lambda s: flows.append(
-                FlowFrame.decode(s.payload.to_bytes(), s.attachment.to_bytes()))),
-                    session.declare_subscriber("bee/apj/state",
-                                               lambda s: states.append(s.payload.to_bytes()))]
-            deadline = time.monotonic() + 20
-            while not phys.out._flow.matching_status.matching:  # type: ignore[union-attr]
-                assert time.monotonic() < deadline, "no subscriber matched"
-                time.sleep(0.05)
-            ap.fly(HOVER, 200)  # 0.5 s: 10 control periods
-            deadline = time.monotonic() + 10
-            while len(flows) < 10 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            for sub in subs:
-                sub.undeclare()
-        finally:
-            session.close()
+        flows, states = zenoh_frames(phys, endpoint, "apj", lambda: ap.fly(HOVER, 200))  # 0.5 s
     assert len(flows) >= 10
     shape = phys.scene.render().obs.shape
     assert all(f.obs.shape == shape for f in flows)

@@ -20,8 +20,8 @@ from typing import Any
 
 import pytest
 from px4_standin import LOITER, OFFBOARD, PX4StandIn
+from test_pose_from import field_tunnel
 
-import tunnels
 from bee_sitl.flight import pose_from
 from bee_sitl.flight.launch import free_port
 from bee_sitl.flight.sim import SimConfig
@@ -79,18 +79,6 @@ class PoseVehicle(PX4StandIn):
                                    0.0, 0.0, 0.0)
 
 
-def column_tunnel(tmp: Path) -> str:
-    """Walls far apart, one column on the path, 3 m ahead of the spawn."""
-    return str(tunnels.save(tunnels.from_dict({
-        "name": "field", "geometry": {"wall_height": 3.0, "flight_height": 1.5,
-                                      "goal_x": 20.0, "bounds_x": [-7.0, 27.0]},
-        "walls": {"port": [[-5.0, -4.0], [25.0, -4.0]],
-                  "starboard": [[-5.0, 4.0], [25.0, 4.0]]},
-        "columns": [{"x": 0.0, "y": 0.0, "dx": 1.0, "dy": 1.0}],
-        "spawn": {"train": {"x": [-4.0, -3.0], "y": [-0.5, 0.5]},
-                  "test": {"x": [-4.0, -3.0], "y": [-0.5, 0.5]}}}), tmp / "field.toml"))
-
-
 def wait(what: Any, seconds: float, why: str) -> None:
     end = time.monotonic() + seconds
     while not what():
@@ -104,7 +92,7 @@ def test_a_px4_vehicle_holds_then_lands_at_a_virtual_column(
 
     mav_port = free_port()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cfg = SimConfig(tunnel=column_tunnel(tmp_path), vehicle="pfx", listen=(endpoint,),
+    cfg = SimConfig(tunnel=field_tunnel(tmp_path), vehicle="pfx", listen=(endpoint,),
                     quiet=True, pose_from=f"udpin:127.0.0.1:{mav_port}",
                     spawn_at=f"{SPAWN[0]},{SPAWN[1]}")
     loop = pose_from.build(cfg, link_timeout=3.0)

@@ -17,7 +17,6 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import replace
@@ -26,11 +25,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from px4_hil_standin import PX4HilStandIn
+from test_ardupilot_json import zenoh_frames
 
 from bee_sitl.flight.config import SimConfig
 from bee_sitl.flight.hil_sensors import EARTH_RADIUS, GPS_UTC_EPOCH_US, magnetic_field
 from bee_sitl.flight.px4 import HilPhysics, esc_commands
-from bee_sitl.frames import FlowFrame, zenoh_config
 
 HOME = (-35.363261, 149.165230, 584.0)  # vehicle.autopilot.DEFAULT_HOME, the sim's default
 G0 = 9.80665
@@ -295,31 +294,10 @@ def test_touching_a_wall_is_reported_and_px4_flies_on(capsys: pytest.CaptureFixt
 
 
 def test_flow_frames_and_state_arrive_on_zenoh_every_50_ms() -> None:
-    import zenoh
-
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     opt = replace(SimConfig(tunnel="basic", quiet=True), vehicle="px4hil", listen=(endpoint,))
-    flows: list[FlowFrame] = []
-    states: list[bytes] = []
     with hil(opt, publish=True) as (phys, px):
-        session = zenoh.open(zenoh_config(connect=[endpoint]))
-        try:
-            subs = [session.declare_subscriber("bee/px4hil/flow", lambda s: flows.append(
-                FlowFrame.decode(s.payload.to_bytes(), s.attachment.to_bytes()))),
-                    session.declare_subscriber("bee/px4hil/state",
-                                               lambda s: states.append(s.payload.to_bytes()))]
-            deadline = time.monotonic() + 20
-            while not phys.out._flow.matching_status.matching:  # type: ignore[union-attr]
-                assert time.monotonic() < deadline, "no subscriber matched"
-                time.sleep(0.05)
-            px.fly(IDLE, 125)  # 0.5 s: 10 control periods
-            deadline = time.monotonic() + 10
-            while len(flows) < 10 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            for sub in subs:
-                sub.undeclare()
-        finally:
-            session.close()
+        flows, states = zenoh_frames(phys, endpoint, "px4hil", lambda: px.fly(IDLE, 125))
     assert len(flows) >= 10
     ts = [f.t for f in flows if f.seq > 0]
     np.testing.assert_allclose(np.diff(ts), 0.05, atol=1e-9)
