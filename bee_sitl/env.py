@@ -17,6 +17,7 @@ line terminates with ``info["is_success"] = True``; the 30 s limit *truncates*.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict
 from typing import Any, ClassVar
@@ -28,6 +29,7 @@ from gymnasium import spaces
 import tunnels as tunnels_
 from bee_sitl.camera import CameraConfig
 from bee_sitl.scene import Scene
+from bee_sitl.sensing import Sensing, SensingEpisode
 from bee_sitl.task import (
     HEADING,
     OBS_CHANNELS,
@@ -63,6 +65,7 @@ class BeeTunnelEnv(gym.Env):
         pool: Sequence[str | Tunnel] = (),
         pool_share: float = 0.5,
         pool_replay: float = 0.0,
+        sensing: Sensing | dict | None = None,
     ) -> None:
         """``wind``: JSBSim's wind (``vehicle.Wind``): a crosswind in m/s, (north, east), or a
         dict of Wind's fields where any value may be [lo, hi], drawn per episode. ``pool``:
@@ -71,7 +74,9 @@ class BeeTunnelEnv(gym.Env):
         together share one load); with ``pool_replay`` > 0 that share of the draws, among the
         pool tunnels and among ``tunnels`` alike, favours the ones this env has failed on most
         (prioritised level replay: weights are each tunnel's smoothed failure rate,
-        (failures + 1) / (episodes + 2)).
+        (failures + 1) / (episodes + 2)). ``sensing``: latency, frame age, dropped frames and
+        flow noise (``bee_sitl.sensing.Sensing`` or its dict), each fixed or drawn per episode;
+        ``reset(options={"sensing": ...})`` replaces it for one episode.
         """
         if not 0.0 <= pool_share <= 1.0:
             raise ValueError(f"pool_share {pool_share}: a probability in [0, 1]")
@@ -99,6 +104,10 @@ class BeeTunnelEnv(gym.Env):
         self.render_mode = render_mode
         self.airframe = airframe
         self.wind = _wind_spec(wind)
+        self.sensing = Sensing.coerce(sensing)
+        self._sense: SensingEpisode | None = None  # this episode's draw, if any is active
+        self._pending: deque[tuple[int, np.ndarray]] = deque()  # (due tick, target) late
+        self._tick = 0  # physics ticks since reset, the clock the sensing counts in
         self.scene = Scene(self._tunnels[self.tunnel_names[0]], self.camera_config, self.task,
                            airframe, vehicle_params)
         self.quad = self.scene.quad
@@ -158,15 +167,30 @@ class BeeTunnelEnv(gym.Env):
         self._frames.clear()
         if self.camera.image:  # its own noise stream; geometric flow draws nothing here
             self.scene.reset_camera(np.random.default_rng(int(self.np_random.integers(2**63))))
-        self.scene.observe(self._frames.newest())
+        sensing = Sensing.coerce(options["sensing"]) if "sensing" in options else self.sensing
+        self._sense, self._tick = None, 0
+        self._pending.clear()
+        if sensing.active:  # its own stream too: without it the draws above stay as they were
+            rng = np.random.default_rng(int(self.np_random.integers(2**63)))
+            tick_hz = self.quad.rate_hz
+            self._sense = sensing.episode(rng, tick_hz, round(self.task.dt * tick_hz))
+            frame = np.empty(self._frame_shape(), np.float32)
+            self.scene.observe(frame)
+            self._frames.push(self._sense.start(frame))
+        else:
+            self.scene.observe(self._frames.newest())
         return self._frames.array.copy(), self._info()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         task = self.task
         self.target = task.integrate(self.target, action)
-        self.quad.set_velocity_target(velocity_ned(self.target), self.tunnel.flight_height,
-                                      frame="ned", yaw=HEADING)
-        self.quad.advance(task.dt)
+        seen = None
+        if self._sense is None:
+            self.quad.set_velocity_target(velocity_ned(self.target), self.tunnel.flight_height,
+                                          frame="ned", yaw=HEADING)
+            self.quad.advance(task.dt)
+        else:
+            seen = self._fly_sensed()
         self.steps += 1
         s = self.quad.state
         self.trajectory.append(s.position.copy())
@@ -174,8 +198,9 @@ class BeeTunnelEnv(gym.Env):
         x = float(s.position[0])
         reward = max(x - self.furthest, 0.0)
         self.furthest = max(self.furthest, x)
-        self.outcome = judge(self.tunnel, s.position, self.steps, task,
-                             crashed=self.scene.collision() is not None)
+        clearance, hit = self.scene.contact()
+        reward -= task.clearance_penalty(clearance - self.quad.radius)
+        self.outcome = judge(self.tunnel, s.position, self.steps, task, crashed=hit is not None)
         if self.outcome is Outcome.CRASH:
             reward = task.crash_reward
         elif self.outcome is Outcome.OUT_OF_BOUNDS:
@@ -188,7 +213,10 @@ class BeeTunnelEnv(gym.Env):
                 self._pool_runs[self._pool_index] += failed
             elif self._named_index is not None:
                 self._named_runs[self._named_index] += failed
-        self.scene.observe(self._frames.newest())
+        if seen is None:
+            self.scene.observe(self._frames.newest())
+        else:
+            self._frames.push(seen)
         return self._frames.array.copy(), float(reward), terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:
@@ -200,6 +228,39 @@ class BeeTunnelEnv(gym.Env):
                             self.quad.state.euler[2])
 
     # ---- helpers ---------------------------------------------------------------------------
+    def _frame_shape(self) -> tuple[int, int, int]:
+        return (OBS_CHANNELS, *self.camera.shape)
+
+    def _fly_sensed(self) -> np.ndarray:
+        """One control period with this episode's sensing: the target just chosen takes effect
+        when it is due (earlier ones meanwhile), the camera renders ``render_offset`` ticks
+        before the period's end; returns the frame the policy sees."""
+        sense, quad, pending = self._sense, self.quad, self._pending
+        assert sense is not None
+        t0 = self._tick
+        end = t0 + sense.period
+        pending.append((sense.due(t0), self.target.copy()))
+        render_at = end - sense.render_offset
+        frame = None
+        t = t0
+        while True:
+            while pending and pending[0][0] <= t:
+                quad.set_velocity_target(velocity_ned(pending.popleft()[1]),
+                                         self.tunnel.flight_height, frame="ned", yaw=HEADING)
+            if t == render_at:
+                frame = np.empty(self._frame_shape(), np.float32)
+                self.scene.observe(frame)
+            if t >= end:
+                break
+            nxt = min(end, render_at) if render_at > t else end
+            if pending:
+                nxt = min(nxt, pending[0][0])
+            quad.advance((nxt - t) / quad.rate_hz)
+            t = nxt
+        self._tick = end
+        assert frame is not None
+        return sense.see(frame)
+
     def _draw(self, runs: np.ndarray) -> int:
         """A tunnel of a group (its rows of episodes, failures): uniformly, or with
         probability pool_replay in proportion to its smoothed failure rate."""
@@ -236,7 +297,7 @@ class BeeTunnelEnv(gym.Env):
             "camera": asdict(self.camera_config), "frame_stack": self.frame_stack,
             "task": self.task.to_dict(), "airframe": self.airframe, "wind": self.wind,
             "pool": len(self._pool), "pool_share": self.pool_share,
-            "pool_replay": self.pool_replay,
+            "pool_replay": self.pool_replay, "sensing": self.sensing.to_dict(),
         }
 
 

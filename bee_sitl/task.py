@@ -40,6 +40,17 @@ class Task:
     crash_reward: float = -1.0
     out_of_bounds_reward: float = -0.5
     gamma: float = 0.99
+    # A cost for flying close to a surface, so that slowing down through a tight gap pays
+    # (the progress reward alone never taught it): clearance_cost per step at contact,
+    # falling linearly to 0 at clearance_margin (m) between the rotor disks and the surface.
+    clearance_cost: float = 0.0
+    clearance_margin: float = 0.0
+
+    def clearance_penalty(self, gap: float) -> float:
+        """The step's cost for a gap (m) between the rotor disks and the nearest surface."""
+        if self.clearance_cost <= 0.0 or gap >= self.clearance_margin:
+            return 0.0
+        return self.clearance_cost * (1.0 - max(gap, 0.0) / self.clearance_margin)
 
     @property
     def max_steps(self) -> int:

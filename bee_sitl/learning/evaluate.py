@@ -99,15 +99,20 @@ class EpisodeRunner:
         on_episode: Callable[[Episode], None] | None = None,
         only: Sequence[int] | None = None,
         wind: Wind | None = None,
+        sensing: dict[str, Any] | None = None,
     ) -> list[Episode]:
         """``episodes`` per tunnel; act maps observations (B, C, H, W) and the target velocities
         flown (B, 2) to actions (B, 2) (an ``actors.Actor``). ``only``: run just these
         indices of the (tunnel, episode) list, tunnel-major (a shard of a parallel run).
-        ``wind``: this call's wind instead of the envs' own (still air unless built with one).
+        ``wind``: this call's wind instead of the envs' own (still air unless built with one);
+        ``sensing``: this call's latency, drops and flow noise (``bee_sitl.sensing.Sensing``'s
+        options) instead of the envs' own (none unless built with some).
         """
         options: dict[str, Any] = {"spawn": spawn}
         if wind is not None:
             options["wind"] = wind
+        if sensing is not None:
+            options["sensing"] = sensing
         jobs = [(name, ti, k) for ti, name in enumerate(tunnel_names) for k in range(episodes)]
         order = list(range(len(jobs))) if only is None else list(only)
         done: list[tuple[int, Episode]] = []

@@ -26,6 +26,12 @@ geometric agents rather than from scratch takes 60 epochs instead of 130, at a s
 several geometric ones (the picture and OpenCV's estimate; docs/image-flow.md, "Throughput");
 the skills (centring, passing columns) carry over, what changes is the input
 (docs/image-flow.md).
+
+``field`` is the robust recipe for a real vehicle (docs/field.md): every episode draws an
+action latency of 0-150 ms (jitter 10 ms), a share of lost frames up to 10 % and the
+picture-based estimator's flow error at up to its measured size (``bee_sitl.sensing``); the
+observation stacks two frames; each step close to a surface costs (``Task.clearance_cost``), so
+slowing down through a tight gap pays; validation adds tunnels 1-6 at 100 ms latency.
 """
 
 from __future__ import annotations
@@ -48,6 +54,9 @@ ROBUST_POOL_OPTIONS: dict[str, Any] = {
     "width": (2.8, 8.0), "n_columns": (1, 5), "diameter": (0.5, 1.8), "ellipticity": 2.0,
     "n_baffles": (0, 2), "placement": (0.0, 1.0), "check_resolution": 0.1,
 }
+
+
+FIELD_EPOCHS = 480  # the field recipe's: four agents in 60 min on 2 cores
 
 
 @dataclass(frozen=True)
@@ -73,6 +82,9 @@ class Recipe:
     frame_stack: int = 1  # camera frames in the observation, newest first
     start_from: str | None = None  # a shipped set (checkpoint.AGENT_SETS): agent i starts there
     flow_source: str | None = None  # the camera's flow source it trains on (None: the CLI's)
+    sensing: dict[str, Any] | None = None  # BeeTunnelEnv's sensing option while training
+    task: dict[str, Any] | None = None  # Task fields over the paper's (reward shaping)
+    validation_latency: tuple[float, ...] = ()  # latencies (ms) validated too, like the wind
 
     def validates(self, epoch: int) -> bool:
         """Whether training validates after this epoch (1-based): every ``validate_every``th
@@ -96,3 +108,12 @@ RECIPES: dict[str, Recipe] = {
 # the robust recipe on flow from pictures, going on from its shipped agents
 RECIPES["image"] = replace(RECIPES["robust"], name="image", epochs=60, validate_every=5,
                            validate_from=20, start_from="robust", flow_source="image")
+# the robust recipe for a real vehicle: latency, jitter, lost frames and the estimator's flow
+# error drawn per episode; two frames stacked (the change of the flow: looming, and what the
+# vehicle does with an action it sent earlier); a cost for flying close to surfaces
+RECIPES["field"] = replace(
+    RECIPES["robust"], name="field", epochs=FIELD_EPOCHS, frame_stack=2, validate_every=30,
+    validate_from=FIELD_EPOCHS // 2,
+    sensing={"latency_ms": [0.0, 150.0], "jitter_ms": 10.0, "drop": [0.0, 0.1],
+             "flow_noise": [0.0, 1.0]},
+    task={"clearance_cost": 0.05, "clearance_margin": 0.4}, validation_latency=(100.0,))

@@ -49,7 +49,8 @@ class TrainConfig:
 
     recipe: str = field(default="paper", metadata=option(
         "paper: the paper's setting exactly; robust: generated tunnels, wind, 8 envs, annealed "
-        "learning rate (bee_sitl/learning/recipes.py)", choices=tuple(RECIPES)))
+        "learning rate; image: robust on flow from pictures; field: robust with latency, lost "
+        "frames and flow noise (bee_sitl/learning/recipes.py)", choices=tuple(RECIPES)))
     out: str | None = field(default=None, metadata=option(
         "run folder, resumed if it exists (default: runs/<recipe>)"))
     agents: int = field(default=4, metadata=option("independently seeded agents", minimum=1))
@@ -104,8 +105,10 @@ class TrainConfig:
         """BeeTunnelEnv options beyond the tunnels and spawn: what fixes the observation."""
         r = self.plan()
         camera = self.camera.with_source(r.flow_source) if r.flow_source else self.camera
-        return {"camera": asdict(camera), "frame_stack": r.frame_stack,
-                "airframe": self.airframe}
+        kw = {"camera": asdict(camera), "frame_stack": r.frame_stack, "airframe": self.airframe}
+        if r.task:
+            kw["task"] = dict(r.task)
+        return kw
 
     def pools(self, jobs: int = 1) -> tuple[list[Path], list[Path]]:
         """The run's generated training and validation tunnels (drawn once, in the folder)."""
@@ -177,7 +180,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
     kw = {**cfg.env_kwargs(), "tunnels": names, "spawn": "train",
           "pool": [tunnels.load(p) for p in train_pool],  # once for all r.n_envs envs
           "pool_share": r.pool_share,
-          "pool_replay": r.pool_replay, "wind": r.wind}
+          "pool_replay": r.pool_replay, "wind": r.wind, "sensing": r.sensing}
     env = DummyVecEnv([lambda: Monitor(BeeTunnelEnv(**kw)) for _ in range(r.n_envs)])
     last, best = folder / "last.zip", folder / "best.zip"
     epoch, spent, best_score = 0, 0.0, None  # across resumes
@@ -202,7 +205,8 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
     runner = EpisodeRunner(cfg.env_kwargs())  # still air: the condition the test reports
     csv_path = folder / "eval.csv"
     per_tunnel = [f"success_{n}" for n in names] + (["success_generated"] if val_pool else []) \
-        + [f"success_wind{w:+g}" for w in r.validation_wind]
+        + [f"success_wind{w:+g}" for w in r.validation_wind] \
+        + [f"success_latency{ms:g}" for ms in r.validation_latency]
     if not csv_path.is_file():
         with csv_path.open("w", newline="") as fh:
             csv.writer(fh).writerow(EVAL_FIELDS + per_tunnel)
@@ -230,6 +234,9 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
             windy = [runner.run(act, names, r.validation_episodes, seed=seed + 1000 * (i + 1),
                                 spawn="train", wind=Wind(east=w))
                      for i, w in enumerate(r.validation_wind)]
+            windy += [runner.run(act, names, r.validation_episodes, seed=seed + 1000 * (i + 11),
+                                 spawn="train", sensing={"latency_ms": ms})
+                      for i, ms in enumerate(r.validation_latency)]  # counted as the wind is
             summary = summarise(eps + gen + [e for w_eps in windy for e in w_eps])
             a = summary["all"]
             # The worst of: the worst training tunnel in still air, the generated tunnels, the
