@@ -6,12 +6,12 @@ Run: python benchmarks/flow_noise.py [--quick] [--write] [--figure runs/flow_noi
    tunnels 1-6); every ``--stride``-th pair of pictures estimated by the default camera's
    estimator (80x60 DIS, derotated), held against the geometric flow.
 2. Fit, per image cell (3 rows x 4 columns of the image) and per bin of the true magnitude
-   |g| / f (rad/s): the share zeroed; over the rest, gain = median of the along-flow component
-   over |g|; σ_along, σ_across = 1.4826 · MAD (rad/s) of the along-flow residual and the
-   across-flow component; the standardised residuals' |z| quantiles (one heavy-tailed shape
-   for all); a sky pixel with a non-sky 4-neighbour: the share given a flow and the median of
-   its |flow| over the mean of its non-sky neighbours' true flow. Cells with too few pixels
-   take their bin's pooled values.
+   |g| / f (rad/s): the share zeroed; over the rest, gain = median of the along-flow
+   component over |g| (under 0.1 rad/s: median over median); σ_along, σ_across = 1.4826 ·
+   MAD (rad/s) of the along-flow residual and of the across-flow component; the standardised
+   residuals' |z| quantiles (one heavy-tailed shape for all); a sky pixel with a non-sky
+   4-neighbour: the share given a flow and the median of its |flow| over the mean of its
+   non-sky neighbours' true flow. Cells with too few pixels take their bin's pooled values.
 3. Check: flow_estimation.Stats of (a) the estimator and (b) geometric + FlowNoise(scale 1),
    both against geometric, side by side: relative EPE median / p90 per region and per
    magnitude bin, angle, the zeroed and sky shares; apply()'s time at 80x60 on one core.
@@ -103,7 +103,11 @@ def pixels(data: list[tuple[np.ndarray, ...]], f: float, H: int, W: int) -> dict
 
 
 def _robust(m: np.ndarray, a: np.ndarray, c: np.ndarray) -> tuple[float, float, float]:
-    gain = float(np.median(a / m))
+    """gain, σ_along, σ_across. Under 0.1 rad/s a / m is mostly noise over a tiny m (median
+    ratios of -2 to 5): there the gain is median(a) / median(m), and always in [0.05, 2]."""
+    slow = float(np.median(m)) < EDGES[1]
+    gain = float(np.median(a) / np.median(m) if slow else np.median(a / m))
+    gain = min(max(gain, 0.05), 2.0)
     r = a - gain * m
     s_al = 1.4826 * float(np.median(np.abs(r - np.median(r))))
     s_ac = 1.4826 * float(np.median(np.abs(c - np.median(c))))

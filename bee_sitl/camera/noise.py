@@ -59,6 +59,7 @@ class FlowNoise:
         z = np.interp(np.abs(2.0 * u - 1.0), p, q)
         self.pool = (np.where(u < 0.5, -z, z)).astype(np.float32)
         self._cells: dict[tuple[int, int], np.ndarray] = {}
+        self._nbrs: dict[tuple[int, int], np.ndarray] = {}
         self._scaled: tuple[float, np.ndarray] | None = None
 
     @classmethod
@@ -79,71 +80,100 @@ class FlowNoise:
             self._cells[(H, W)] = c
         return c
 
-    def _table(self, scale: float) -> np.ndarray:
-        """gain^s, s·σ, s·σ, 1 - (1 - p)^s: the table at ``scale`` (cached, one per episode)."""
+    def _neighbours(self, H: int, W: int) -> np.ndarray:
+        """(4, H*W) flat indices of each pixel's 4-neighbours, the pixel itself off the image
+        (a zero pixel adds nothing to its own sum)."""
+        nb = self._nbrs.get((H, W))
+        if nb is None:
+            k = np.arange(H * W)
+            r, c = np.divmod(k, W)
+            nb = np.stack([np.where(r > 0, k - W, k), np.where(r < H - 1, k + W, k),
+                           np.where(c > 0, k - 1, k), np.where(c < W - 1, k + 1, k)])
+            self._nbrs[(H, W)] = nb
+        return nb
+
+    def _tables(self, scale: float) -> tuple[np.ndarray, ...]:
+        """gain^s, s·σ_along, s·σ_across, 1 - (1 - p_zero)^s: contiguous 1-D tables at
+        ``scale`` (cached: the scale is drawn once an episode)."""
         if self._scaled is None or self._scaled[0] != scale:
             t = self.table.astype(np.float64)
-            t = np.stack([np.maximum(t[:, 0], 1e-3) ** scale, scale * t[:, 1], scale * t[:, 2],
-                          1.0 - (1.0 - np.clip(t[:, 3], 0.0, 1.0)) ** scale], axis=-1)
-            self._scaled = (scale, t.astype(np.float32))
+            cols = (np.maximum(t[:, 0], 1e-3) ** scale, scale * t[:, 1], scale * t[:, 2],
+                    1.0 - (1.0 - np.clip(t[:, 3], 0.0, 1.0)) ** scale)
+            self._scaled = (scale, tuple(np.ascontiguousarray(c, np.float32) for c in cols))
         return self._scaled[1]
 
     def apply(self, frame: np.ndarray, rng: np.random.Generator, scale: float) -> np.ndarray:
         """A new (3, H, W) float32 observation: ``frame`` (not modified) with the estimator's
         error at ``scale`` (0: an unchanged copy, 1: as measured)."""
-        out = np.array(frame, dtype=np.float32, copy=True)
         if scale <= 0.0:
-            return out
-        _, H, W = out.shape
+            return np.array(frame, dtype=np.float32, copy=True)
+        _, H, W = frame.shape
         n = H * W
-        o = out.reshape(3, n)
-        m, du, dv = o[0], o[1], o[2]
-        idx = np.searchsorted(self.edges, m, side="right") - 1
+        src = np.asarray(frame, np.float32).reshape(3, n)  # read only: never written
+        m, du, dv = src[0], src[1], src[2]
+        idx = np.searchsorted(self.edges, m, side="right")
+        idx -= 1
         idx *= self.rows * self.cols
         idx += self._cell_of(H, W)
-        gain, s_al, s_ac, p_zero = self._table(scale)[idx].T
+        gain, s_al, s_ac, p_zero = (t.take(idx) for t in self._tables(scale))
         if self.pool.size < 4 * n:  # a frame larger than the pool was made for
             self.pool = np.resize(self.pool, 4 * n)
         k = int(rng.integers(0, self.pool.size - 2 * n + 1))
         z = self.pool[k:k + 2 * n]
         u = rng.random(n, dtype=np.float32)
-        along = gain * m + s_al * z[:n]
-        across = s_ac * z[n:]
+        along, across = gain, s_ac  # fresh arrays from take(): reused in place
+        along *= m
+        s_al *= z[:n]
+        along += s_al
+        across *= z[n:]
         keep = u >= p_zero  # zero truth has du = dv = 0: it stays zero by itself
         along *= keep
         across *= keep
-        fu = along * du - across * dv
-        fv = along * dv + across * du
+        flow = np.empty((2, n), np.float32)
+        np.multiply(along, du, out=flow[0])
+        flow[0] -= across * dv
+        np.multiply(along, dv, out=flow[1])
+        flow[1] += across * du
         if self.sky_p > 0.0:
-            self._sky(fu.reshape(H, W), fv.reshape(H, W), m.reshape(H, W) == 0.0,
-                      u.reshape(H, W), scale)
-        mag = np.hypot(fu, fv)
-        inv = np.divide(1.0, mag, out=np.zeros_like(mag), where=mag > 0.0)
-        o[0] = mag
-        np.multiply(fu, inv, out=o[1])
-        np.multiply(fv, inv, out=o[2])
-        return out
+            self._sky(flow.reshape(2, H, W), m.reshape(H, W), u.reshape(H, W), scale)
+        fu, fv = flow[0], flow[1]
+        out = np.empty((3, n), np.float32)
+        mag = out[0]
+        np.multiply(fu, fu, out=mag)
+        mag += fv * fv
+        np.sqrt(mag, out=mag)
+        inv = np.maximum(mag, 1e-30)
+        np.reciprocal(inv, out=inv)  # where mag is 0 so are fu, fv: the directions are 0
+        np.multiply(fu, inv, out=out[1])
+        np.multiply(fv, inv, out=out[2])
+        return out.reshape(3, H, W)
 
-    def _sky(self, fu: np.ndarray, fv: np.ndarray, zero: np.ndarray, u: np.ndarray,
-             scale: float) -> None:
-        """Sky next to flow takes its non-zero 4-neighbours' mean flow (in place); ``u``: the
-        pixels' uniform draws, unused so far where the truth is zero."""
-        su, sv, cnt = np.zeros_like(fu), np.zeros_like(fv), np.zeros(fu.shape, np.float32)
-        nz = (~zero).astype(np.float32)
-        for dst, src in (((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
-                         ((slice(None, -1), slice(None)), (slice(1, None), slice(None))),
-                         ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
-                         ((slice(None), slice(None, -1)), (slice(None), slice(1, None)))):
-            su[dst] += fu[src]
-            sv[dst] += fv[src]
-            cnt[dst] += nz[src]
-        p = 1.0 - (1.0 - self.sky_p) ** scale
-        g = self.sky_gain  # its size is the wall's; more error is more of it
-        hit = zero & (cnt > 0.0)
-        w = np.where(hit, g / np.maximum(cnt, 1.0), 0.0).astype(np.float32)
-        w *= u < p
-        fu += su * w
-        fv += sv * w
+    def _sky(self, flow: np.ndarray, m: np.ndarray, u: np.ndarray, scale: float) -> None:
+        """A zero pixel next to flow takes its non-zero 4-neighbours' mean flow times the
+        fitted gain, with the fitted probability (in place on ``flow`` (2, H, W)); ``u``: the
+        pixels' uniform draws, unused so far where the truth is zero. Only the few border
+        pixels are gathered: whole-frame neighbour sums cost 30 µs."""
+        zero = m == 0.0
+        if not zero.any():
+            return
+        H, W = m.shape
+        nz = ~zero
+        b = np.zeros_like(zero)
+        b[1:] |= nz[:-1]
+        b[:-1] |= nz[1:]
+        b[:, 1:] |= nz[:, :-1]
+        b[:, :-1] |= nz[:, 1:]
+        b &= zero
+        b &= u < 1.0 - (1.0 - self.sky_p) ** scale
+        k = np.flatnonzero(b)
+        if k.size == 0:
+            return
+        nb = self._neighbours(H, W)[:, k]  # (4, K); off the image: the pixel itself
+        cnt = nz.reshape(-1)[nb].sum(axis=0)
+        # its size is the wall's: more error (scale) is more of it, not a larger one
+        w = self.sky_gain / np.maximum(cnt, 1)
+        f = flow.reshape(2, -1)
+        f[:, k] = f[:, nb].sum(axis=1) * w  # zero-truth neighbours' flow is zero
 
 
 @functools.cache
