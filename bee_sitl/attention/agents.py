@@ -6,6 +6,14 @@ and each job sends back only what the analysis keeps (the smoothed map, outputs,
 its SHAP values, which are large. Workers are spawned, not forked: a fork would copy torch's
 thread pools and locks. Progress (one tqdm bar per agent, or a callback) travels from the
 workers through a manager queue handed to each job, so no module state is shared.
+
+Agents trained on stacked frames (``env.frame_stack`` > 1 in their metadata) see the last few
+camera frames, newest first. Each job builds its agent's own input from the flight's
+consecutive frames with `stacked_inputs`, the onboard process's ``FrameStack`` itself (zeros
+before the first frame), so agents of different stacks explain the same flight side by side.
+Their attention map stays one (H, W) map per frame (``engine.attention_map``: |SHAP| over
+every channel of every stacked frame), and ``frame_share`` says how much of it each stacked
+frame holds.
 """
 
 from __future__ import annotations
@@ -26,18 +34,51 @@ from bee_sitl.attention.engine import (
     ADDITIVITY_ATOL,
     additivity_error,
     attention_map,
+    attribution_shares,
     background_indices,
     expected_value,
     explain,
     mean_action,
     mean_action_net,
 )
+from bee_sitl.task import OBS_CHANNELS, FrameStack
 
 AgentProgress = Callable[[int, int, int], None]  # (agent, frames done, frames in all)
 
 WORKER_DIED = ("a SHAP worker process died; if analyse_agents runs from a script, guard the "
                "script with `if __name__ == '__main__':` (workers are spawned and re-import "
                "it), or pass jobs=1")
+
+
+def stacked_inputs(frames: np.ndarray, stack: int) -> np.ndarray:
+    """(N, 3·stack, H, W): the input a policy of ``stack`` frames had at each of a flight's
+    consecutive camera frames (N, 3, H, W), newest first, zeros before the first frame.
+
+    Built by pushing the frames one by one through ``task.FrameStack``, as the onboard process
+    does (``stack.push(f.obs)`` per answered frame), so the analysis explains what flew and
+    the stacking rule lives in one place. stack 1 gives the frames themselves (a copy).
+    """
+    frames = np.asarray(frames, dtype=np.float32)
+    _check_frames(frames)
+    fs = FrameStack(stack, *frames.shape[2:])
+    out = np.empty((len(frames), *fs.shape), np.float32)
+    for k, f in enumerate(frames):
+        out[k] = fs.push(f)
+    return out
+
+
+def _check_frames(frames: np.ndarray) -> None:
+    """Plain camera frames only: stacked ones would be stacked again, silently wrong."""
+    if frames.ndim != 4 or frames.shape[1] != OBS_CHANNELS:
+        raise ValueError(f"frames {frames.shape}: need a flight's camera frames (N, "
+                         f"{OBS_CHANNELS}, H, W); each agent stacks them as it was trained")
+
+
+def frame_stack(policy: str | Path) -> int:
+    """How many frames the policy sees (its metadata's env.frame_stack; a flow law: 1)."""
+    from bee_sitl.learning.checkpoint import read_meta
+
+    return int(read_meta(policy)["env"].get("frame_stack", 1))
 
 
 def analyse_agents(policies: Sequence[str | Path], frames: np.ndarray, *,
@@ -47,27 +88,33 @@ def analyse_agents(policies: Sequence[str | Path], frames: np.ndarray, *,
                    progress: bool | AgentProgress = True) -> dict[str, Any]:
     """Explain the frames with each agent separately; maps per agent and their mean.
 
+    frames: a flight's consecutive camera frames (N, 3, H, W), in the order the policy
+    answered them; each agent sees them stacked by its own frame_stack (`stacked_inputs`).
     background: a count, a fraction of the frames (the paper: 0.1) or frame indices, drawn
-    with `seed`, the same frames for every agent. jobs agents run at once in spawned processes
-    (None: one per core; 1: in this process). progress: True for a tqdm bar per agent, or a
-    callable (agent, done, total). Returns maps (A, N, H, W), mean (N, H, W), background
-    (indices), expected_values (A, 2), outputs (A, N, 2), additivity_error (A,), and each
-    agent's share of |SHAP| per channel (A, C) and per output (A, 2). Fails if any agent's
-    values are not additive within ADDITIVITY_ATOL.
+    with `seed`, the same frames for every agent (as each agent saw them). jobs agents run at
+    once in spawned processes (None: one per core; 1: in this process). progress: True for a
+    tqdm bar per agent, or a callable (agent, done, total). Returns maps (A, N, H, W), mean
+    (N, H, W), background (indices), expected_values (A, 2), outputs (A, N, 2),
+    additivity_error (A,), frame_stack (A,), each agent's share of |SHAP| per observation
+    channel (A, 3: |flow|, u, v, summed over its stacked frames) and per output (A, 2), and
+    frame_share: per agent, its stacked frames' shares, newest first (a list: stacks differ).
+    Fails if any agent's values are not additive within ADDITIVITY_ATOL.
     """
     paths = [str(p) for p in policies]
     if not paths:
         raise ValueError("no policies to analyse")
     frames = np.ascontiguousarray(frames, dtype=np.float32)
+    _check_frames(frames)
+    stacks = [frame_stack(p) for p in paths]
     bg_idx = background_indices(len(frames), background, seed)
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(paths)))
     bars, report = _progress(progress, len(paths), len(frames))
     try:
         if jobs == 1:
-            results = [_agent_job(a, p, frames, bg_idx, sigma, engine, report)
-                       for a, p in enumerate(paths)]
+            results = [_agent_job(a, p, s, frames, bg_idx, sigma, engine, report)
+                       for a, (p, s) in enumerate(zip(paths, stacks, strict=True))]
         else:
-            results = _run_parallel(paths, frames, bg_idx, sigma, engine, jobs, report)
+            results = _run_parallel(paths, stacks, frames, bg_idx, sigma, engine, jobs, report)
     finally:
         for b in bars:
             b.close()
@@ -81,33 +128,35 @@ def analyse_agents(policies: Sequence[str | Path], frames: np.ndarray, *,
             "sigma": float(sigma), "seed": int(seed), "engine": engine,
             "expected_values": np.stack([r["expected_value"] for r in results]),
             "outputs": np.stack([r["outputs"] for r in results]),
-            "additivity_error": errs,
+            "additivity_error": errs, "frame_stack": np.array(stacks),
             "channel_share": np.stack([r["channel_share"] for r in results]),
-            "output_share": np.stack([r["output_share"] for r in results])}
+            "output_share": np.stack([r["output_share"] for r in results]),
+            "frame_share": [r["frame_share"] for r in results]}
 
 
-def _agent_job(a: int, policy: str, frames: np.ndarray, bg_idx: np.ndarray, sigma: float,
-               engine: str, report: AgentProgress | None) -> dict[str, Any]:
-    """One agent's explanation, reduced to what the analysis keeps (SHAP values are large);
-    a flow law's is its analytic weights (``attention.laws``)."""
+def _agent_job(a: int, policy: str, stack: int, frames: np.ndarray, bg_idx: np.ndarray,
+               sigma: float, engine: str, report: AgentProgress | None) -> dict[str, Any]:
+    """One agent's explanation of the frames stacked as it sees them, reduced to what the
+    analysis keeps (SHAP values are large); a flow law's is its analytic weights
+    (``attention.laws``). Stacked here, in the worker: the parent sends each job the plain
+    frames, stack times less to pickle."""
     from bee_sitl.laws import is_law_spec
 
+    x = stacked_inputs(frames, stack)
     if is_law_spec(policy):
         from bee_sitl.attention.laws import law_job
 
-        out = law_job(policy, frames, sigma)
+        out = law_job(policy, x, sigma)
         if report is not None:
             report(a, len(frames), len(frames))
         return out
     cb = (lambda d, t: report(a, d, t)) if report is not None else None
     net = mean_action_net(policy)
-    bg = frames[bg_idx]
-    sv = explain(net, frames, bg, engine=engine, progress=cb, check_additivity=False)
-    outputs, ev = mean_action(net, frames), expected_value(net, bg)
-    mass = np.abs(sv).sum(axis=(0, 3, 4), dtype=np.float64)  # (O, C)
+    bg = x[bg_idx]
+    sv = explain(net, x, bg, engine=engine, progress=cb, check_additivity=False)
+    outputs, ev = mean_action(net, x), expected_value(net, bg)
     return {"map": attention_map(sv, sigma), "expected_value": ev, "outputs": outputs,
-            "additivity_error": additivity_error(sv, outputs, ev),
-            "channel_share": mass.sum(0) / mass.sum(), "output_share": mass.sum(1) / mass.sum()}
+            "additivity_error": additivity_error(sv, outputs, ev), **attribution_shares(sv)}
 
 
 def _progress(progress: bool | AgentProgress, n_agents: int,
@@ -138,8 +187,9 @@ class _QueueReport:
         self.queue.put((a, done, total))
 
 
-def _run_parallel(paths: list[str], frames: np.ndarray, bg_idx: np.ndarray, sigma: float,
-                  engine: str, jobs: int, report: AgentProgress | None) -> list[dict[str, Any]]:
+def _run_parallel(paths: list[str], stacks: list[int], frames: np.ndarray, bg_idx: np.ndarray,
+                  sigma: float, engine: str, jobs: int,
+                  report: AgentProgress | None) -> list[dict[str, Any]]:
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # fork would copy torch's thread pools and locks
@@ -151,9 +201,9 @@ def _run_parallel(paths: list[str], frames: np.ndarray, bg_idx: np.ndarray, sigm
             except EOFError as exc:  # the manager's process died starting up, as a worker would
                 raise RuntimeError(WORKER_DIED) from exc
         pool = stack.enter_context(ProcessPoolExecutor(jobs, mp_context=ctx))
-        futures = [pool.submit(_agent_job, a, p, frames, bg_idx, sigma, engine,
+        futures = [pool.submit(_agent_job, a, p, s, frames, bg_idx, sigma, engine,
                                None if q is None else _QueueReport(q))
-                   for a, p in enumerate(paths)]
+                   for a, (p, s) in enumerate(zip(paths, stacks, strict=True))]
         if q is None or report is None:
             wait(futures)
         else:

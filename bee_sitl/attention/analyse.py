@@ -5,6 +5,12 @@ answered; all airborne frames if no commands were recorded), checks every checkp
 the recording's camera, explains the frames with SHAP for **each** agent separately
 (`agents`), measures the finding (`finding`), and writes the paper's figures (`figures`), an
 animation and the finding as JSON.
+
+The answered frames are the ones the onboard process pushed onto its frame stack, in order, so
+an agent of ``frame_stack`` > 1 is explained on the very inputs it flew on
+(``agents.stacked_inputs``); the JSON says each agent's stack and how its attribution splits
+over its frames (``frame_share``, newest first). The figures and the finding measure the
+attention maps against the newest frame, the one each command answered.
 """
 
 from __future__ import annotations
@@ -22,10 +28,12 @@ from bee_sitl.config import option
 from bee_sitl.jsonfile import write_json
 from bee_sitl.learning.checkpoint import AGENT_SETS, read_meta
 from bee_sitl.recording.reader import Recording, read
+from bee_sitl.task import OBS_CHANNELS
 
 
 def flown_frames(rec: Recording) -> list[int]:
-    """Indices of the frames the policy answered (the trajectory the paper explains)."""
+    """Indices of the frames the policy answered (the trajectory the paper explains), which are
+    also the frames fly stacked, one push each: a stacked agent's input is built from them."""
     answered = {c["seq"] for c in rec.commands}
     if answered:
         return [i for i, f in enumerate(rec.frames) if f.seq in answered]
@@ -45,16 +53,25 @@ def check_finite(rec: Recording, where: str) -> None:
 
 
 def check_policies(policies: list[str], obs_shape: tuple[int, int, int], where: str) -> None:
-    """Every checkpoint must have been trained on frames of this size and channel count."""
+    """Every checkpoint must have been trained on camera frames of this size (3 channels each;
+    a stacked agent's input is stacked from them, so its frame_stack may be anything)."""
     c, h, w = obs_shape
     for p in policies:
         meta = read_meta(p)
         cam, stack = meta["env"]["camera"], int(meta["env"].get("frame_stack", 1))
-        if (cam["width"], cam["height"], 3 * stack) != (w, h, c):
+        if (cam["width"], cam["height"], OBS_CHANNELS) != (w, h, c):
+            stacked = f", {stack} stacked" if stack > 1 else ""
             raise ValueError(
-                f"{p}: trained on {cam['width']}x{cam['height']} frames with {3 * stack} "
-                f"channels, but {where} has {w}x{h} with {c}; analyse it with agents trained "
-                "on this camera (or record with theirs)")
+                f"{p}: trained on {cam['width']}x{cam['height']} frames with {OBS_CHANNELS} "
+                f"channels{stacked}, but {where} has {w}x{h} with {c}; analyse it with agents "
+                "trained on this camera (or record with theirs)")
+
+
+def unrecorded_answers(rec: Recording) -> int:
+    """Commands whose frame the recording lacks (a damaged chunk): fly stacked those frames,
+    so a stacked agent's input after such a gap holds an older frame than the one it flew."""
+    have = {f.seq for f in rec.frames}
+    return len({c["seq"] for c in rec.commands} - have)
 
 
 def pick_frame(rec: Recording, idx: list[int], tunnel: Any) -> int:
@@ -86,8 +103,9 @@ class AnalyseConfig:
         "(bee-law[:NAME]: its analytic weights instead of SHAP)",
         repeat=True))
     agents: str = field(default="paper", metadata=option(
-        "which shipped set explains without --policy: the paper recipe's or the robust "
-        "recipe's", choices=tuple(AGENT_SETS)))
+        "which shipped set explains without --policy: the paper recipe's, the robust "
+        "recipe's, the image recipe's (image flow) or the field recipe's (two stacked frames, "
+        "latency, noisy flow)", choices=tuple(AGENT_SETS)))
     out: str = field(default="figures", metadata=option("output folder"))
     background: int | None = field(default=None, metadata=option(
         "background frames (default: 10 %% of the flown frames)", parse=int, minimum=1))
@@ -120,8 +138,8 @@ def run(cfg: AnalyseConfig) -> dict[str, Any]:
     recording, out, tunnel, background = cfg.recording, cfg.out, cfg.tunnel, cfg.background
     sigma, seed, jobs, edge_px, engine = cfg.sigma, cfg.seed, cfg.jobs, cfg.edge_px, cfg.engine
     if not policies:
-        raise ValueError("no --policy given; pass the four agents, e.g. --policy a.zip "
-                         "--policy b.zip ...")
+        raise ValueError(f"no --policy given and no shipped {cfg.agents} agents in this "
+                         "install; pass the agents, e.g. --policy a.zip --policy b.zip ...")
     rec = read(recording)
     check_finite(rec, recording)
     if rec.cut:
@@ -131,6 +149,11 @@ def run(cfg: AnalyseConfig) -> dict[str, Any]:
         raise ValueError(f"{recording}: no flown frames in this recording")
     obs = np.stack([rec.frames[i].obs for i in idx])
     check_policies(policies, obs.shape[1:], recording)
+    missing = unrecorded_answers(rec)
+    if missing and any(int(read_meta(p)["env"].get("frame_stack", 1)) > 1 for p in policies):
+        print(f"analyse: {recording}: {missing} answered frames are not in the recording; a "
+              "stacked agent's input after each such gap holds an older frame than it flew "
+              "on", file=sys.stderr)
     world = tunnels.load(tunnel or rec.tunnel or "basic")
     n_bg = background or max(1, round(0.1 * len(idx)))
     res = analyse_agents(policies, obs, background=n_bg, sigma=sigma, seed=seed, jobs=jobs,
@@ -158,7 +181,10 @@ def run(cfg: AnalyseConfig) -> dict[str, Any]:
     result = {"recording": str(recording), "tunnel": world.name, "frames": len(idx),
               "background": n_bg, "sigma_px": sigma, "edge_px": edge_px, "engine": engine,
               "additivity_error": [float(e) for e in res["additivity_error"]],
-              "policies": [str(p) for p in policies], "example_frame_seq": int(f.seq),
+              "policies": [str(p) for p in policies],
+              "frame_stack": [int(s) for s in res["frame_stack"]],
+              "frame_share": [[float(v) for v in fs] for fs in res["frame_share"]],
+              "example_frame_seq": int(f.seq),
               "cut": rec.cut, "finding": found}
     write_json(outdir / "attention.json", result)
     written.append(outdir / "attention.json")

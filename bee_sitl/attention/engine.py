@@ -22,7 +22,8 @@ Either way the values are additive: per frame and output, the sum over channels 
 checks that itself (shap's own check is off: it is slower and its message is less clear).
 
 `attention_map` aggregates as PAPER.md does: |SHAP| summed over outputs and channels → one map
-per frame, Gaussian-smoothed. Several agents at once: `bee_sitl.attention.agents`.
+per frame, Gaussian-smoothed (for stacked frames, the channels of all of them; their shares
+apart: `attribution_shares`). Several agents at once: `bee_sitl.attention.agents`.
 """
 
 from __future__ import annotations
@@ -326,6 +327,15 @@ def _backward(layers: list[Any], ax: list[Any], ix: dict[int, Any], ab: list[Any
 def attention_map(shap_values: np.ndarray, sigma: float) -> np.ndarray:
     """(N, H, W): |SHAP| summed over outputs and channels, then Gaussian-smoothed per frame.
 
+    For an agent of stacked frames (C = 3·stack) the channels are those of every stacked
+    frame, so a pixel's attention is what its position drove the action by, in the newest
+    frame and the older ones together. All frames rather than the newest alone: the map then
+    keeps the whole attribution (its total is what additivity accounts for), so an agent
+    that leans on the older frame is not shown as attending to less; the older frame is the
+    same camera a control period earlier, its pixels nearly where the newest frame's are.
+    How much each frame holds is reported apart (`attribution_shares`' frame_share). For one
+    frame this is PAPER.md's rule unchanged.
+
     sigma in pixels (0: none). Edges are reflected, which keeps each map's total exactly (for
     a symmetric kernel the mass a reflection brings in is the mass that left), so smoothing
     moves attention but never adds or removes it.
@@ -336,6 +346,26 @@ def attention_map(shap_values: np.ndarray, sigma: float) -> np.ndarray:
     if sigma > 0:
         maps = ndimage.gaussian_filter(maps, sigma=(0, sigma, sigma), mode="reflect")
     return maps.astype(np.float32)
+
+
+def attribution_shares(shap_values: np.ndarray, floor: float = 0.0) -> dict[str, np.ndarray]:
+    """Where the total |SHAP| of (N, O, C, H, W) values lies, each a fraction of it:
+
+    - channel_share (3,): per observation channel (|flow|, u, v), over all stacked frames
+      (so agents of different stacks compare, and stack in one array);
+    - output_share (O,): per action component;
+    - frame_share (stack,): per stacked frame, newest first ([1.0] for one frame): whether
+      the agent looks at the older frames at all.
+
+    floor: the smallest total divided by (a law's all-zero weights give 0 shares, not NaN).
+    """
+    from bee_sitl.task import OBS_CHANNELS
+
+    mass = np.abs(shap_values).sum(axis=(0, 3, 4), dtype=np.float64)  # (O, C)
+    total = max(mass.sum(), floor)
+    per = mass.sum(0).reshape(-1, OBS_CHANNELS)  # (stack, 3): frame by frame, newest first
+    return {"channel_share": per.sum(0) / total, "output_share": mass.sum(1) / total,
+            "frame_share": per.sum(1) / total}
 
 
 def background_indices(n_frames: int, background: int | float | Sequence[int] | np.ndarray,

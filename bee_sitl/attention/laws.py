@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from bee_sitl.attention.engine import attention_map
+from bee_sitl.attention.engine import attention_map, attribution_shares
 
 
 def weights(law: Any, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -38,8 +38,5 @@ def law_job(spec: str, frames: np.ndarray, sigma: float) -> dict[str, Any]:
 
     grad, outputs = weights(load_actor(spec).net, frames)
     sv = grad * frames[:, None]  # gradient x input
-    mass = np.abs(sv).sum(axis=(0, 3, 4), dtype=np.float64)  # (outputs, channels)
     return {"map": attention_map(sv, sigma), "expected_value": np.zeros(2, np.float32),
-            "outputs": outputs, "additivity_error": 0.0,
-            "channel_share": mass.sum(0) / max(mass.sum(), 1e-30),
-            "output_share": mass.sum(1) / max(mass.sum(), 1e-30)}
+            "outputs": outputs, "additivity_error": 0.0, **attribution_shares(sv, floor=1e-30)}
