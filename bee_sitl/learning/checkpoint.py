@@ -18,7 +18,8 @@ from bee_sitl.camera import MAX_SIDE
 
 SHIPPED = "agents"  # package folder of the shipped agents: the paper recipe's, and
 AGENT_SETS = {"paper": SHIPPED, "robust": f"{SHIPPED}/robust",  # the robust recipe's inside it
-              "image": f"{SHIPPED}/image"}  # and the image recipe's (image flow)
+              "image": f"{SHIPPED}/image",  # and the image recipe's (image flow)
+              "field": f"{SHIPPED}/field"}  # and the field recipe's (latency, noisy flow)
 
 
 def meta_path(ckpt: str | Path) -> Path:

@@ -124,7 +124,8 @@ def trajectories_figure(tunnel: Tunnel, flights: Sequence[tuple[np.ndarray, str]
 
 
 def success_curves_figure(curves: dict[str, list[np.ndarray]], epochs: np.ndarray,
-                          agents: list[str]) -> plt.Figure:
+                          agents: list[str], ylabel: str = "validation success rate"
+                          ) -> plt.Figure:
     """Success rate vs epoch per tunnel: one line per agent and their mean (paper Fig. 4c/d)."""
     fig, axes = plt.subplots(1, len(curves), figsize=(5.5 * len(curves), 3.6), squeeze=False)
     for ax, (name, per_agent) in zip(axes[0], curves.items(), strict=True):
@@ -135,8 +136,9 @@ def success_curves_figure(curves: dict[str, list[np.ndarray]], epochs: np.ndarra
         ax.plot(epochs[:n], mean, color="k", lw=2, label="mean")
         ax.set_ylim(-0.03, 1.03)
         ax.set_xlabel("epoch")
-        ax.set_ylabel("validation success rate")
-        ax.set_title("all training tunnels" if name == "all" else f"tunnel {name}")
+        ax.set_ylabel(ylabel)
+        ax.set_title(name if " " in name else "all training tunnels" if name == "all"
+                     else f"tunnel {name}")
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
     return fig
