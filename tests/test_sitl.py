@@ -71,11 +71,18 @@ def agent() -> Path:
     return agents[0]
 
 
-def in_process_trajectory(policy: Path | str, tunnel: str, seed: int) -> tuple[np.ndarray, str]:
+def in_process_trajectory(policy: Path | str, tunnel: str, seed: int,
+                          sensing: dict | None = None) -> tuple[np.ndarray, str]:
+    """The env episode `bee-sitl sim --seed SEED --spawn test` flies. With ``sensing`` the one
+    `SimConfig.draw` stands for: reset(seed=SEED) on the tunnel's test spawn, so the spawn and
+    the sensing's draws come from one stream, as the sim draws them from --seed."""
     actor = load_actor(policy)  # a checkpoint, or a flow law that reads the target it steers
-    start = tunnels.load(tunnel).sample_spawn(np.random.default_rng(seed), "test")
-    env = BeeTunnelEnv(tunnels=tunnel)
-    obs, info = env.reset(seed=0, options={"tunnel": tunnel, "position": start})
+    env = BeeTunnelEnv(tunnels=tunnel, sensing=sensing)
+    if sensing:
+        obs, info = env.reset(seed=seed, options={"tunnel": tunnel, "spawn": "test"})
+    else:
+        start = tunnels.load(tunnel).sample_spawn(np.random.default_rng(seed), "test")
+        obs, info = env.reset(seed=0, options={"tunnel": tunnel, "position": start})
     traj = [info["position"]]
     while True:
         obs, _, term, trunc, info = env.step(actor(obs[None], env.target[None])[0])

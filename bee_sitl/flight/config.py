@@ -2,7 +2,8 @@
 
 Our simulated autopilot flying the airframe (``sim``), ArduPilot's SITL flying it through the
 JSON interface (``ardupilot``) and a real vehicle's telemetry placed in a virtual tunnel
-(``pose_from``) all read ``SimConfig``, so each option has one default; ``FlowNodeConfig`` is
+(``pose_from``) all read ``SimConfig``, so each option has one default, and draw their flight
+as the env draws the episode it stands for (``SimConfig.draw``); ``FlowNodeConfig`` is
 ``bee-sitl flow-node``'s (a real camera's flow on the same Zenoh keys), beside it so the two
 publishers' shared options (``--vehicle``, ``--zenoh-listen``) stay alike.
 """
@@ -10,7 +11,11 @@ publishers' shared options (``--vehicle``, ``--zenoh-listen``) stay alike.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from bee_sitl.camera import CameraConfig
 from bee_sitl.camera.calibration import load_calibration
@@ -23,9 +28,13 @@ from bee_sitl.frames import (
     ZENOH_CONFIG_OPTION,
     ZENOH_MODE_OPTION,
 )
+from bee_sitl.sensing import Range, Sensing, SensingEpisode, parse_sensing_ms
 from bee_sitl.task import Task
 from vehicle import DEFAULT_AIRFRAME, Wind
 from vehicle.autopilot import DEFAULT_HOME, DEFAULT_URL
+
+if TYPE_CHECKING:
+    from tunnels import Tunnel
 
 DEFAULT_JSON_PORT = 9002  # where ArduPilot's JSON backend sends (SIM_JSON's control port)
 DEFAULT_HIL_PORT = 4560  # where PX4's simulator_mavlink connects (instance 0)
@@ -50,6 +59,46 @@ def parse_sysid(text: str) -> int:
     return value
 
 
+def _share(flag: str, hi: float, meaning: str) -> Callable[[str], Range]:
+    """A parser for a ``Sensing`` share or scale: a number, or LO:HI drawn per flight, within
+    [0, hi]; one clear line otherwise (the flag, the text, what it takes)."""
+    def parse(text: str) -> Range:
+        try:
+            parts = [float(v) for v in text.split(":")]
+        except ValueError:
+            parts = []
+        if len(parts) not in (1, 2) or not all(0.0 <= v <= hi for v in parts) \
+                or parts[0] > parts[-1]:
+            raise ValueError(f"{flag} {text!r}: {meaning} within [0, {hi:g}], or LO:HI drawn "
+                             "per flight")
+        return parts[0] if len(parts) == 1 else (parts[0], parts[1])
+
+    parse.__name__ = flag.lstrip("-").replace("-", "_")
+    return parse
+
+
+def parse_jitter(text: str) -> float:
+    """``--latency-jitter``: milliseconds within [0, 1000] (one value: each action draws its
+    own jitter); one clear line otherwise."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 1000.0:
+        raise ValueError(f"--latency-jitter {text!r}: milliseconds within [0, 1000], e.g. 10")
+    return value
+
+
+def parse_latency(text: str) -> Range:
+    """``--latency``: milliseconds, or LO:HI drawn per flight."""
+    return parse_sensing_ms(text, "--latency")
+
+
+def parse_age(text: str) -> Range:
+    """``--observation-age``: milliseconds, or LO:HI drawn per flight."""
+    return parse_sensing_ms(text, "--observation-age")
+
+
 @dataclass
 class SimConfig:
     """``bee-sitl sim``: the world process; every default here is the command's default."""
@@ -57,6 +106,43 @@ class SimConfig:
     def wind_model(self) -> Wind | None:
         """The JSBSim wind this world flies in (None: still air)."""
         return Wind.from_options(self.wind, self.gust)
+
+    def sensing(self) -> Sensing:
+        """What lies between a picture and the vehicle acting on it: the env's ``sensing``."""
+        return Sensing(latency_ms=self.latency, jitter_ms=self.latency_jitter,
+                       observation_age_ms=self.observation_age, drop=self.drop,
+                       flow_noise=self.flow_noise)
+
+    def draw(self, tunnel: Tunnel, tick_hz: float, period_ticks: int,
+             spawn_at: Sequence[float] | None = None) -> tuple[np.ndarray, SensingEpisode | None]:
+        """The flight's spawn point and sensing draw, as ``BeeTunnelEnv.reset(seed=--seed,
+        options={"tunnel": ..., "spawn": --spawn})`` draws its episode (with ``spawn_at``:
+        ``options={"position": ...}``, no spawn drawn), so the flight and that episode agree.
+
+        One stream from ``--seed``: the spawn, then the env's wind and (image flow) camera
+        generators, then the sensing's. Without sensing nothing past the spawn is drawn, as
+        the env draws nothing for it (None). ``tick_hz``, ``period_ticks``: the clock the
+        sensing counts in (physics ticks, a control period of them)."""
+        rng = np.random.default_rng(self.seed)
+        spawn = (np.asarray(spawn_at, dtype=np.float64) if spawn_at is not None
+                 else tunnel.sample_spawn(rng, self.spawn))
+        sensing = self.sensing()
+        if not sensing.active:
+            return spawn, None
+        rng.integers(2**63)  # the env's wind generator (still air or fixed: no other draw)
+        if self.camera.source == "image":
+            rng.integers(2**63)  # the env's camera noise generator
+        stream = np.random.default_rng(int(rng.integers(2**63)))
+        return spawn, sensing.episode(stream, tick_hz, period_ticks)
+
+    def refuse_latency(self, backend: str) -> None:
+        """``--latency``/``--latency-jitter`` are our autopilot's to apply: with another's (or
+        a real vehicle's), fly's setpoints reach it directly. One clear line."""
+        if self.latency != 0.0 or self.latency_jitter != 0.0:
+            raise ValueError(f"--latency/--latency-jitter with {backend}: fly's setpoints go "
+                             "to that autopilot directly; only --physics-for bee-sitl (our "
+                             "autopilot) delays them (--observation-age, --drop and "
+                             "--flow-noise apply here)")
 
     tunnel: str = field(default="basic", metadata=option("tunnel name, index or path"))
     mavlink: tuple[str, ...] = field(default=(DEFAULT_URL,), metadata=option(
@@ -116,6 +202,23 @@ class SimConfig:
     spawn_at: str | None = field(default=None, metadata=option(
         "with --pose-from: X,Y (m) in the tunnel where the vehicle's start goes (default: the "
         "--spawn region drawn with --seed)", metavar="X,Y"))
+    # what lies between a picture and the vehicle acting on it (bee_sitl.sensing): the env's
+    # sensing option, drawn per flight from --seed as the env draws it per episode (draw)
+    latency: Range = field(default=0.0, metadata=option(
+        "setpoints take effect this many ms after the frame they answer (LO:HI: drawn per "
+        "flight); --physics-for bee-sitl only", parse=parse_latency, metavar="MS"))
+    latency_jitter: float = field(default=0.0, metadata=option(
+        "each setpoint's latency varies by up to this many ms either way", parse=parse_jitter,
+        metavar="MS"))
+    observation_age: Range = field(default=0.0, metadata=option(
+        "the frame published was rendered this many ms before (LO:HI: drawn per flight)",
+        parse=parse_age, metavar="MS"))
+    drop: Range = field(default=0.0, metadata=option(
+        "probability that a frame is lost: the last one goes out again (LO:HI: drawn per "
+        "flight)", parse=_share("--drop", 0.95, "a probability"), metavar="P"))
+    flow_noise: Range = field(default=0.0, metadata=option(
+        "scale of the flow estimator's fitted error on the frames (1: as measured; LO:HI: "
+        "drawn per flight)", parse=_share("--flow-noise", 10.0, "a scale"), metavar="SCALE"))
 
 
 def check_calibration(path: str) -> str:

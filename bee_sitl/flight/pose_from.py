@@ -22,7 +22,9 @@ so the tunnel's +x lies along the vehicle's heading at arming, and the height is
 own above the EKF origin (ArduPilot: the take-off point on the ground; PX4: where its first
 GPS fix was, the ground under the vehicle before take-off). A frame goes out every
 0.05 s of the vehicle's clock (``time_boot_ms``), on the first position sample at or after
-each 50 ms mark.
+each 50 ms mark. ``--observation-age`` (in whole frames), ``--drop`` and ``--flow-noise``
+apply to those frames as in the sim (``SensingEpisode.see``); ``--latency`` is refused: the
+vehicle takes fly's setpoints itself.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ from bee_sitl.flight.intervals import set_message_interval
 from bee_sitl.flight.publisher import FramePublisher
 from bee_sitl.progress import interactive
 from bee_sitl.scene import Scene
+from bee_sitl.sensing import SensingEpisode
 from vehicle.autopilot import Mode
 
 FRAME_MS = 50  # a frame every 0.05 s of vehicle time: the task's control period
@@ -111,10 +114,10 @@ class PoseFrom:
                  listen: Sequence[str], link_timeout: float = LINK_TIMEOUT_S,
                  zenoh_config: str | None = None, zenoh_connect: Sequence[str] = (),
                  zenoh_mode: str | None = None, brake: ModeCommand | None = None,
-                 land: ModeCommand | None = None) -> None:
+                 land: ModeCommand | None = None, sense: SensingEpisode | None = None) -> None:
         """``brake``, ``land``: the two modes a virtual crash sends; by default the
         autopilot's own, from its HEARTBEAT (PX4: AUTO.LOITER, AUTO.LAND; else ArduCopter's
-        BRAKE, LAND)."""
+        BRAKE, LAND). ``sense``: what the frames go through (counted in frames), if any."""
         from pymavlink import mavutil
 
         self.mavutil = mavutil
@@ -138,6 +141,7 @@ class PoseFrom:
         self.custom_mode = 0  # its last HEARTBEAT's
         self.contact = Contact(scene, self.brake_land)
         self.frames = 0
+        self.sense = sense
         here = np.array([*self.spawn, -scene.tunnel.flight_height])  # compile the camera now
         scene.camera.render(scene.tunnel, here, np.eye(3), np.zeros(3))
 
@@ -283,6 +287,8 @@ class PoseFrom:
         rates = np.array([att.rollspeed, att.pitchspeed, att.yawspeed], dtype=np.float64)
         scene = self.scene
         obs = scene.camera.render(scene.tunnel, pos, R, vel, rates).obs
+        if self.sense is not None:
+            obs = self.sense.see(obs) if self.frames else self.sense.start(obs)
         a = self.anchor
         self.out.publish(t_ms / 1000.0, pos, vel, eul, obs, {
             "source": "pose-from", "tunnel": scene.tunnel.name, "armed": self.armed,
@@ -304,15 +310,15 @@ def build(opt: SimConfig, link_timeout: float = LINK_TIMEOUT_S) -> PoseFrom:
     if opt.wind_model() is not None:
         raise ValueError("--wind/--gust with --pose-from: a real vehicle's pose has no "
                          "simulated physics to blow on; leave them out")
+    opt.refuse_latency("--pose-from")
     scene = Scene(tunnels.load(opt.tunnel), opt.camera, airframe=opt.airframe)
-    spawn_at = opt.spawn_at
-    if spawn_at:
-        spawn: Sequence[float] = parse_numbers(spawn_at, 2, "--spawn-at",
-                                               "X,Y in metres, e.g. -3.5,0")
-    else:
-        spawn = scene.tunnel.sample_spawn(np.random.default_rng(opt.seed), opt.spawn)[:2]
-    return PoseFrom(opt.pose_from, scene, spawn, opt.vehicle, opt.listen, link_timeout,
-                    opt.zenoh_config, opt.connect, opt.zenoh_mode)
+    spawn_at: Sequence[float] | None = None
+    if opt.spawn_at:
+        spawn_at = parse_numbers(opt.spawn_at, 2, "--spawn-at", "X,Y in metres, e.g. -3.5,0")
+    # the sensing counts in frames: one tick a frame, so the age is whole frames
+    spawn, sense = opt.draw(scene.tunnel, 1000.0 / FRAME_MS, 1, spawn_at)
+    return PoseFrom(opt.pose_from, scene, spawn[:2], opt.vehicle, opt.listen, link_timeout,
+                    opt.zenoh_config, opt.connect, opt.zenoh_mode, sense=sense)
 
 
 def run(opt: SimConfig) -> int:

@@ -11,6 +11,15 @@ answering the last frame arrived, whenever the autopilot is following setpoints 
 armed, airborne): deterministic, and as fast as the processes allow. The waiting is
 ``vehicle.autopilot.lockstep``'s; here it re-sends the last frame (same sequence number) so a
 subscriber that joined late still gets it.
+
+``--latency``, ``--observation-age``, ``--drop``, ``--flow-noise`` (``bee_sitl.sensing``, the
+env's ``sensing``, drawn from ``--seed`` as the env draws its episode: ``SimConfig.draw``) put
+in the world what a real vehicle puts between a picture and acting on it: the camera renders
+``render_offset`` ticks before each period's end, the frame passes through
+``SensingEpisode.see`` before it goes out (a lost frame is the last one again, under the next
+sequence number, with the pose of now), and the autopilot flies each setpoint ``due()`` ticks
+after the tick it arrived at (``Autopilot(delay=...)``: it answers and reports as ever). Why
+there: fly, MAVLink and Zenoh stay as they are, and a flight reproduces the env's episode.
 """
 
 from __future__ import annotations
@@ -45,10 +54,13 @@ class Sim:
                            wind=opt.wind_model(), seed=opt.seed)
         self.world = self.scene.tunnel
         self.quad = self.scene.quad
+        self.rate = self.quad.rate_hz
+        self.period_ticks = round(self.quad.control_period * self.rate)
+        p, self.sense = opt.draw(self.world, self.rate, self.period_ticks)
         # a passphrase: the autopilot's link derives the key (vehicle.autopilot.link)
         self.autopilot = Autopilot(self.quad, url=opt.mavlink, signing_key=opt.signing_key,
-                                   home=opt.home, system_id=opt.sysid)
-        p = self.world.sample_spawn(np.random.default_rng(opt.seed), opt.spawn)
+                                   home=opt.home, system_id=opt.sysid,
+                                   delay=self.sense.due if self.sense else None)
         # airborne: GUIDED and armed, as the env's episodes start; ground: STABILIZE, disarmed
         air = opt.start == "air"
         self.autopilot.reset(position=p if air else (p[0], p[1], 0.0), velocity=(0.0, 0.0, 0.0),
@@ -68,9 +80,11 @@ class Sim:
         self.follow_wall = 0.0
 
     # ---- one control period ----------------------------------------------------------------
-    def publish(self) -> None:
+    def publish(self, obs: np.ndarray | None = None) -> None:
+        """The frame (``obs``, else the camera's now) with the pose and state of now."""
         s = self.quad.state
-        self.out.publish(s.t, s.position, s.velocity, s.euler, self.scene.render().obs,
+        obs = self.scene.render().obs if obs is None else obs
+        self.out.publish(s.t, s.position, s.velocity, s.euler, obs,
                          {"tunnel": self.world.name, "armed": s.armed,
                           "mode": self.autopilot.mode, "phase": s.phase,
                           **self.contact.state(), "stalled_s": round(self.stalled_s, 3)})
@@ -79,9 +93,27 @@ class Sim:
         s = self.quad.state
         self.contact.check(s.position, s.t, counted=armed_airborne(s))
 
+    def period(self) -> None:
+        """One control period: the autopilot advances it, collisions, the frame out. With
+        sensing the camera renders ``render_offset`` ticks before the end, and what goes out
+        is what the policy sees of it (``SensingEpisode.see``), as in the env's step."""
+        sense = self.sense
+        if sense is None:
+            self.autopilot.step(self.quad.control_period)
+            self.check_collision()
+            self.publish()
+            return
+        off = sense.render_offset
+        self.autopilot.step((self.period_ticks - off) / self.rate)
+        frame = self.scene.render().obs
+        if off:
+            self.autopilot.step(off / self.rate)
+        self.check_collision()
+        self.publish(sense.see(frame))
+
     def run(self, progress: bool = True) -> int:
         dt = self.quad.control_period
-        self.publish()
+        self.publish(self.sense.start(self.scene.render().obs) if self.sense else None)
         sim0 = self.quad.state.t
         pace_wall, pace_sim = time.monotonic(), sim0  # where wall-clock pacing counts from
         last_print = 0.0
@@ -112,9 +144,7 @@ class Sim:
                         self.latencies.append(time.monotonic() - self.out.published_at)
                     continue
             following = self.autopilot.following_setpoints
-            self.autopilot.step(dt)
-            self.check_collision()
-            self.publish()
+            self.period()
             if following:
                 self.follow_sim += dt
                 self.follow_wall += time.monotonic() - t_wall
@@ -166,6 +196,7 @@ def run(opt: SimConfig) -> int:
             Path(opt.stats).write_text(json.dumps({
                 "frames": sim.out.seq + 1, "latency_s": sim.latencies,
                 "following_sim_s": sim.follow_sim, "following_wall_s": sim.follow_wall,
-                "min_clearance": sim.contact.min_clearance, "crashed": sim.contact.crashed}))
+                "min_clearance": sim.contact.min_clearance, "crashed": sim.contact.crashed,
+                **({"sensing": sim.sense.describe()} if sim.sense else {})}))
         if progress:
             print(file=sys.stderr)

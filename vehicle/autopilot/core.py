@@ -9,17 +9,16 @@ mapping and every difference.
 
 The velocity setpoints end in the vehicle's one entry point,
 ``Quadrotor.set_velocity_target(..., frame="ned")``, the same call the in-process training env
-makes, so both front doors fly the same controller.
+makes, so both front doors fly the same controller; with a ``delay`` (the world's latency)
+they do so on the tick they are due.
 
 Time belongs to the simulation. The process that owns the world calls :meth:`Autopilot.step`
 to advance it; telemetry is scheduled on that clock. While simulated time stands still
 (lockstep waiting for the next setpoint) it calls :meth:`Autopilot.keepalive`, which keeps
 answering and sends a HEARTBEAT every wall second, so a client connecting to a paused
 simulation still finds a live vehicle. :func:`run` is a small real-time driver for tests and
-examples.
-
-Every public method takes the autopilot's lock, so a runner thread may step it while another
-thread reports a crash or changes the mode.
+examples. Every public method takes the autopilot's lock, so a runner thread may step it
+while another thread reports a crash or changes the mode.
 
 This module ties the layers together (see the package docstring): it owns the clock, the lock,
 the links and the STATUSTEXTs, dispatches each message to its layer, and flies the setpoints
@@ -66,7 +65,8 @@ class Autopilot:
 
     def __init__(self, quad: Quadrotor, url: str | Iterable[str] = DEFAULT_URL,
                  system_id: int = 1, home: tuple[float, float, float] = DEFAULT_HOME,
-                 signing_key: bytes | str | None = None, mode: str | int | None = None) -> None:
+                 signing_key: bytes | str | None = None, mode: str | int | None = None,
+                 delay: Callable[[int], int] | None = None) -> None:
         """Open the MAVLink endpoint(s) and take charge of ``quad``.
 
         ``url``: one pymavlink-style connection string or several (``tcpin:HOST:PORT``,
@@ -76,6 +76,8 @@ class Autopilot:
         (MAVProxy's convention); with it, unsigned packets are refused. ``mode``: the initial
         mode; by default STABILIZE on the ground (ArduCopter's boot mode) and GUIDED when the
         vehicle was reset airborne, so an airborne start is already following setpoints.
+        ``delay``: the world's latency: the tick a setpoint received at a tick takes effect at
+        (``SensingEpisode.due``); messages are answered as ever meanwhile.
         """
         if not 1 <= int(system_id) <= 255:
             raise ValueError(f"system_id must be 1..255, got {system_id}")
@@ -92,6 +94,7 @@ class Autopilot:
         self._lock = threading.RLock()
         self._rate = quad.rate_hz
         self._ticks = 0  # physics steps advanced through this autopilot: its clock
+        self.delay = delay
         self._setpoints = 0
         self._rejected = 0
         self._last_text: dict[str, float] = {}
@@ -143,7 +146,7 @@ class Autopilot:
 
     @property
     def setpoints_received(self) -> int:
-        """Velocity setpoints accepted and handed to the vehicle since the start."""
+        """Velocity setpoints accepted (and handed to the vehicle, when due) since the start."""
         return self._setpoints
 
     @property
@@ -172,8 +175,8 @@ class Autopilot:
             return n
 
     def step(self, dt: float) -> None:
-        """Poll, then advance the vehicle ``dt`` s (a multiple of its physics step) in slices of
-        at most one control period, applying timeouts and sending telemetry due at each."""
+        """Poll, then advance ``dt`` s (a multiple of the physics step) in slices of at most one
+        control period, cut where a delayed setpoint is due, with timeouts and telemetry at each."""
         with self._lock:
             steps = dt * self._rate
             n = round(steps)
@@ -183,7 +186,7 @@ class Autopilot:
             self._poll()
             per = round(self.quad.control_period * self._rate)
             while n > 0:
-                k = min(per, n)
+                k = self._flight.ticks_to_due(self._ticks, min(per, n))
                 h = k / self._rate
                 self._flight.guide(self.time, h)
                 self.quad.advance(h)
@@ -191,6 +194,7 @@ class Autopilot:
                 self._ticks += k
                 n -= k
                 self._flight.supervise()
+                self._flight.fly_due(self._ticks, self.time)
                 telem.send_due(self._links.peers, self.time, self._report, self.quad.armed)
             telem.send_wall_heartbeats(self._links.peers, self._report)
             self._links.flush()
@@ -354,7 +358,8 @@ class Autopilot:
             self._text(M.MAV_SEVERITY_WARNING, "Setpoint ignored: force targets unsupported",
                        key="sp-force")
             return
-        flight.guided.follow(target, self.time, quad)
+        due = self._ticks if self.delay is None else self.delay(self._ticks)  # world's latency
+        flight.defer(due, target, self._ticks, self.time)  # flown now, or when due
         self._setpoints += 1
 
 

@@ -11,8 +11,9 @@ to ArduCopter's.
 from __future__ import annotations
 
 import enum
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -66,13 +67,15 @@ def start_mode(mode: str | int | None, airborne: bool) -> Mode:
 @dataclass(slots=True)
 class GuidedTarget:
     """What GUIDED flies, all NED/SI: horizontal velocity, climb rate (up), height, yaw rate,
-    and the (simulated) time of the last setpoint, None when none is being followed."""
+    and the (simulated) time of the last setpoint, None when none is being followed; and the
+    setpoints received but not yet due (``Flight.defer``: a delay in the vehicle's world)."""
 
     vel: tuple[float, float] = (0.0, 0.0)
     climb: float = 0.0
     height: float = 0.0
     yaw_rate: float = 0.0
     last_setpoint: float | None = None
+    pending: deque[tuple[int, Setpoint]] = field(default_factory=deque)  # (due tick, setpoint)
 
     @classmethod
     def adopt(cls, quad: Quadrotor, now: float) -> GuidedTarget:
@@ -89,10 +92,13 @@ class GuidedTarget:
                    last_setpoint=now if any(vel) else None)
 
     def stop(self, height: float) -> None:
-        """No velocity, climb or yaw rate; hold ``height``; no setpoint being followed."""
+        """No velocity, climb or yaw rate; hold ``height``; no setpoint being followed, and
+        none still to come: a stop (a hold, a rejected setpoint, the timeout) is not overtaken
+        by setpoints received before it."""
         self.vel, self.climb, self.yaw_rate = (0.0, 0.0), 0.0, 0.0
         self.height = height
         self.last_setpoint = None
+        self.pending.clear()
 
     def hold(self, quad: Quadrotor) -> None:
         """Stop and hold the current height (entering GUIDED/LOITER/BRAKE in the air, or a
@@ -198,6 +204,31 @@ class Flight:
         timeout = to_si("GUID_TIMEOUT", self.quad.params["GUID_TIMEOUT"])
         if self.guided.run(self.quad, now, h, timeout):
             self.say(mavlink.MAV_SEVERITY_INFO, "Guided: setpoint timeout, stopping")
+
+    def defer(self, due: int, sp: Setpoint, tick: int, now: float) -> None:
+        """A setpoint received at ``tick`` that takes effect at tick ``due`` (never before one
+        received earlier), flown at once if due now. Why: latency lives in the vehicle's
+        world (the sim's ``--latency``), while the protocol answers as ever."""
+        pending = self.guided.pending
+        pending.append((max(due, pending[-1][0]) if pending else due, sp))
+        self.fly_due(tick, now)
+
+    def fly_due(self, tick: int, now: float) -> None:
+        """Fly the deferred setpoints due by ``tick``, as if they had just come; dropped if
+        the vehicle no longer takes setpoints (mode, disarm, landed), as a new one would be."""
+        pending, quad = self.guided.pending, self.quad
+        while pending and pending[0][0] <= tick:
+            sp = pending.popleft()[1]
+            if self.mode is not Mode.GUIDED or not quad.armed or quad.phase not in AIRBORNE:
+                pending.clear()
+                return
+            self.guided.follow(sp, now, quad)
+
+    def ticks_to_due(self, tick: int, most: int) -> int:
+        """Physics ticks from ``tick`` to the next deferred setpoint (at most ``most``): where
+        the autopilot slices its advance, so each takes effect on its own tick."""
+        pending = self.guided.pending
+        return min(most, max(1, pending[0][0] - tick)) if pending else most
 
     def supervise(self) -> None:
         """After each slice: what the vehicle did on its own, and LAND's disarm on touchdown."""
