@@ -24,7 +24,7 @@ ROOMS: dict[str, int] = {
     "bee_sitl.config": 2, "bee_sitl.jsonfile": 2, "bee_sitl.task": 2, "bee_sitl.frames": 2,
     "bee_sitl.progress": 2,
     "bee_sitl.camera": 3, "bee_sitl.viz": 3,
-    "bee_sitl.scene": 4, "bee_sitl.laws": 4,
+    "bee_sitl.scene": 4, "bee_sitl.laws": 4, "bee_sitl.sensing": 4,
     "bee_sitl.env": 5,
     "bee_sitl.learning": 6, "bee_sitl.recording": 6,
     "bee_sitl.flight": 7, "bee_sitl.attention": 7,
