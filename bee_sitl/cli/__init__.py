@@ -36,20 +36,39 @@ def _train(cfg: Any) -> None:
 
 
 def _eval(cfg: Any) -> None:
-    from bee_sitl.learning.evaluate import evaluate_checkpoint, table
+    from bee_sitl.learning.evaluate import (
+        describe_sensing,
+        evaluate_checkpoint,
+        latency_table,
+        sensing_rows,
+        table,
+    )
     from bee_sitl.learning.evaluate_many import evaluate_many, is_many
 
+    # the conditions every row shares, said once above the table (none: nothing printed)
+    caption = describe_sensing(sensing_rows(cfg)[0][1], skip=("latency_ms",))
     if is_many(cfg):  # several checkpoints (or --csv): a row per checkpoint and tunnel
         from bee_sitl.learning.evaluate_many import table as rows_table
 
-        print(rows_table(evaluate_many(cfg)))
+        rows = evaluate_many(cfg)
+        if caption:
+            print(f"sensing: {caption}")
+        print(rows_table(rows))
         if cfg.csv:
             print(f"wrote {cfg.csv}")
         return
     result, _ = evaluate_checkpoint(cfg)
-    print(table(result["summary"]))
+    if caption:
+        print(f"sensing: {caption}")
+    if "rows" in result:  # --latency: a row per delay, on the same episodes
+        print(latency_table(result["rows"]))
+    else:
+        print(table(result["summary"]))
     if cfg.out:
         print(f"wrote {cfg.out}/eval.json, trajectories.npz, trajectories_*.png")
+    elif "rows" in result:
+        print(json.dumps([{"latency_ms": r["latency_ms"], **r["summary"]["all"]}
+                          for r in result["rows"]]))
     else:
         print(json.dumps(result["summary"]["all"]))
 
@@ -57,7 +76,8 @@ def _eval(cfg: Any) -> None:
 def _plot(cfg: Any) -> None:
     from bee_sitl.learning.curves import plot_run
 
-    print("wrote " + ", ".join(str(p) for p in plot_run(cfg.run, cfg.out, cfg.tunnels)))
+    print("wrote " + ", ".join(str(p) for p in plot_run(cfg.run, cfg.out, cfg.tunnels,
+                                                        cfg.rollout)))
 
 
 def _analyse(cfg: Any) -> None:

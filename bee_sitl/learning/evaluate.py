@@ -3,7 +3,8 @@ and ``bee-sitl eval``'s table, JSON and trajectory figures.
 
 Episodes run in a small batch of envs stepped together, so the policy sees one batched forward
 per control step instead of one per env. Episode k on tunnel T is always seeded the same way,
-so per-epoch evaluations during training are comparable.
+so per-epoch evaluations during training are comparable, and so are the rows of a sweep over
+sensing conditions (``--latency 0,50,100``: the same episodes, each delay a row).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from bee_sitl.learning.checkpoint import env_kwargs as checkpoint_env
 from bee_sitl.learning.jobs import backend, run_calls
 from bee_sitl.learning.memory import keep_freed_memory
 from bee_sitl.scene import min_clearance
+from bee_sitl.sensing import Sensing
 from bee_sitl.task import Outcome
 from tunnels import Tunnel
 from vehicle import Wind
@@ -167,15 +169,17 @@ _WORKER: dict[Any, tuple[Actor, EpisodeRunner]] = {}
 
 
 def _shard(policy: str, kwargs: dict[str, Any], names: Sequence[str], episodes: int, seed: int,
-           spawn: str, only: Sequence[int]) -> list[tuple[int, Episode]]:
-    """One shard in a worker process; the policy and envs stay for the worker's next shard."""
+           spawn: str, only: Sequence[int], sensing: dict[str, Any] | None = None,
+           ) -> list[tuple[int, Episode]]:
+    """One shard in a worker process; the policy and envs stay for the worker's next shard
+    (whatever its sensing: that is a reset option, not the envs')."""
     key = (policy, repr(kwargs), len(only))
     if key not in _WORKER:
         keep_freed_memory()
         _WORKER[key] = (load_actor(policy), EpisodeRunner(kwargs, len(only)))
     act, runner = _WORKER[key]
-    return list(zip(only, runner.run(act, names, episodes, seed, spawn, only=only),
-                    strict=True))
+    return list(zip(only, runner.run(act, names, episodes, seed, spawn, only=only,
+                                     sensing=sensing), strict=True))
 
 
 def _shard_task(*args: Any) -> list[tuple[int, Episode]]:
@@ -188,12 +192,22 @@ def shards(total: int, shard: int = BATCH) -> list[list[int]]:
     return [list(range(i, min(i + shard, total))) for i in range(0, total, shard)]
 
 
+def shard_calls(policy: str, env_kwargs: dict[str, Any], tunnel_names: Sequence[str],
+                episodes: int, seed: int = 0, spawn: str = "test",
+                sensing: dict[str, Any] | None = None, shard: int = BATCH) -> list[tuple]:
+    """``run_shards``' calls for one evaluation (a policy on its tunnels under one sensing):
+    its episodes in shards of ``shard``, so several evaluations can share one pool."""
+    return [(policy, dict(env_kwargs), list(tunnel_names), episodes, seed, spawn, s, sensing)
+            for s in shards(len(tunnel_names) * episodes, shard)]
+
+
 def run_shards(calls: Sequence[tuple], jobs: int, ray: str | None = None,
                on_shard: Callable[[int, list[tuple[int, Episode]]], None] | None = None,
                ) -> list[list[tuple[int, Episode]]]:
     """Shards (``_shard``'s arguments: policy, env kwargs, tunnels, episodes, seed, spawn,
-    indices) on ``jobs`` processes (concurrent.futures' pool), or with ``ray`` as Ray tasks;
-    each shard's (index, Episode) pairs, in the order of ``calls``."""
+    indices, sensing; ``shard_calls``) on ``jobs`` processes (concurrent.futures' pool), or
+    with ``ray`` as Ray tasks; each shard's (index, Episode) pairs, in the order of
+    ``calls``."""
     out: list[Any] = [None] * len(calls)
 
     def done(i: int, part: list[tuple[int, Episode]]) -> None:
@@ -219,18 +233,23 @@ def run_shards(calls: Sequence[tuple], jobs: int, ray: str | None = None,
 def run_parallel(policy: str, tunnel_names: Sequence[str], episodes: int, seed: int = 0,
                  env_kwargs: dict[str, Any] | None = None, spawn: str = "test", jobs: int = 2,
                  on_shard: Callable[[int], None] | None = None,
-                 shard: int = BATCH, ray: str | None = None) -> list[Episode]:
+                 shard: int = BATCH, ray: str | None = None,
+                 sensing: dict[str, Any] | None = None) -> list[Episode]:
     """``run_episodes`` of a checkpoint on ``jobs`` processes (or Ray tasks), in shards of
     ``shard`` episodes: bit for bit the episodes ``run_episodes(..., batch=shard)`` runs on
-    one core."""
-    calls = [(policy, dict(env_kwargs or {}), list(tunnel_names), episodes, seed, spawn, s)
-             for s in shards(len(tunnel_names) * episodes, shard)]
+    one core (``sensing``: ``EpisodeRunner.run``'s)."""
+    calls = shard_calls(policy, env_kwargs or {}, tunnel_names, episodes, seed, spawn, sensing,
+                        shard)
 
     def counted(i: int, part: list[tuple[int, Episode]]) -> None:
         if on_shard:
             on_shard(len(part))
 
-    parts = run_shards(calls, jobs, ray, counted)
+    return gather(run_shards(calls, jobs, ray, counted))
+
+
+def gather(parts: Sequence[Sequence[tuple[int, Episode]]]) -> list[Episode]:
+    """The episodes of one evaluation's shards (``run_shards``' parts), in episode order."""
     return [ep for _, ep in sorted((d for part in parts for d in part), key=lambda d: d[0])]
 
 
@@ -256,29 +275,116 @@ def summarise(episodes: Sequence[Episode]) -> dict[str, dict[str, float]]:
     return out
 
 
+_HEAD = f"{'n':>4}  {'success':>8}{'crash':>7}{'oob':>6}{'timeout':>8}" \
+        f"{'t_goal s':>9}{'|y-c| m':>8}{'clear m':>8}{'prog m':>7}"
+
+
+def _cells(s: dict[str, float]) -> str:
+    """One summary's columns of ``table`` (after its label)."""
+    def pct(k: str) -> str:
+        return f"{100 * s[k]:.0f}%"
+
+    def num(k: str) -> str:
+        return "-" if math.isnan(s[k]) else f"{s[k]:.2f}"
+
+    return (f"{s['episodes']:>4}  {pct('success_rate'):>8}{pct('crash_rate'):>7}"
+            f"{pct('out_of_bounds_rate'):>6}{pct('timeout_rate'):>8}"
+            f"{num('mean_time_to_goal'):>9}{num('mean_centring'):>8}"
+            f"{num('min_clearance'):>8}{num('mean_progress'):>7}")
+
+
 def table(summary: dict[str, dict[str, float]]) -> str:
     """A plain-text table, one row per tunnel and a final 'all' row."""
-    head = f"{'tunnel':<10}{'n':>4}  {'success':>8}{'crash':>7}{'oob':>6}{'timeout':>8}" \
-           f"{'t_goal s':>9}{'|y-c| m':>8}{'clear m':>8}{'prog m':>7}"
-    rows = [head, "-" * len(head)]
-    for name, s in summary.items():
-        def pct(k: str, s: dict = s) -> str:
-            return f"{100 * s[k]:.0f}%"
+    head = f"{'tunnel':<10}{_HEAD}"
+    return "\n".join([head, "-" * len(head),
+                      *(f"{name:<10}{_cells(s)}" for name, s in summary.items())])
 
-        def num(k: str, s: dict = s) -> str:
-            return "-" if math.isnan(s[k]) else f"{s[k]:.2f}"
 
-        rows.append(f"{name:<10}{s['episodes']:>4}  {pct('success_rate'):>8}{pct('crash_rate'):>7}"
-                    f"{pct('out_of_bounds_rate'):>6}{pct('timeout_rate'):>8}"
-                    f"{num('mean_time_to_goal'):>9}{num('mean_centring'):>8}"
-                    f"{num('min_clearance'):>8}{num('mean_progress'):>7}")
-    return "\n".join(rows)
+def latency_table(rows: Sequence[dict[str, Any]]) -> str:
+    """One line per latency row (``evaluate_checkpoint``'s ``result["rows"]``): ``table``'s
+    columns over all its tunnels, then each tunnel's success rate, so the delays compare on
+    one screen."""
+    names = [n for n in rows[0]["summary"] if n != "all"] if rows else []
+    widths = [max(6, len(Path(n).stem) + 2) for n in names]
+    head = f"{'latency':<10}{_HEAD}" + "".join(
+        f"{Path(n).stem:>{w}}" for n, w in zip(names, widths, strict=True))
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        s = r["summary"]
+        lines.append(f"{ms_label(r['latency_ms']):<10}{_cells(s['all'])}" + "".join(
+            f"{100 * s[n]['success_rate']:>{w - 1}.0f}%"
+            for n, w in zip(names, widths, strict=True)))
+    return "\n".join(lines)
+
+
+def ms_label(ms: float) -> str:
+    """A latency as a row's label: '50 ms'."""
+    return f"{ms:g} ms"
+
+
+def parse_latencies(text: str) -> tuple[float, ...]:
+    """``--latency 0,50,100``: the delays (ms) of eval's rows, each once; one clear line on
+    anything else."""
+    items = [t.strip() for t in text.split(",")]
+    shown = text or "''"
+    values: list[float] = []
+    for item in items:
+        try:
+            values.append(_checked(item, "latency_ms"))
+        except ValueError as exc:
+            which = f"{item!r}: " if len(items) > 1 else ""
+            raise ValueError(f"--latency {shown}: {which}{exc} (delays in ms, comma-separated, "
+                             "e.g. 0,50,100,150)") from None
+    twice = sorted({v for v in values if values.count(v) > 1})
+    if twice:
+        raise ValueError(f"--latency {text}: {ms_label(twice[0])} given twice (one row each)")
+    return tuple(values)
+
+
+def _checked(text: str, field: str) -> float:
+    """``text`` as a number ``Sensing`` takes for ``field``; else ValueError with the reason
+    alone (``Sensing``'s own bounds), for the caller to name its option."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError("not a number") from None
+    try:
+        Sensing(**{field: value})
+    except ValueError as exc:
+        raise ValueError(str(exc).rpartition(": ")[2]) from None
+    return value
+
+
+def _sensing_value(text: str, flag: str, field: str, unit: str) -> float:
+    """``_checked``, its reason in one line naming ``flag`` and the unit."""
+    try:
+        return _checked(text, field)
+    except ValueError as exc:
+        raise ValueError(f"{flag} {text}: {exc} ({unit})") from None
+
+
+def _parse_jitter(text: str) -> float:
+    return _sensing_value(text, "--latency-jitter", "jitter_ms", "ms")
+
+
+def _parse_age(text: str) -> float:
+    return _sensing_value(text, "--observation-age", "observation_age_ms", "ms")
+
+
+def _parse_drop(text: str) -> float:
+    return _sensing_value(text, "--drop", "drop", "a probability")
+
+
+def _parse_flow_noise(text: str) -> float:
+    return _sensing_value(text, "--flow-noise", "flow_noise",
+                          "a scale of the measured estimator error, 1: as measured")
 
 
 @dataclass
 class EvalConfig:
     """``bee-sitl eval``: deterministic test episodes of one checkpoint (or of many: one row
-    per checkpoint and tunnel, ``bee_sitl.learning.evaluate_many``)."""
+    per checkpoint and tunnel, ``bee_sitl.learning.evaluate_many``); with ``latency``, once
+    per delay on the same episodes, the other sensing conditions in each (bee_sitl/sensing.py)."""
 
     policy: str = field(default="", metadata=option(
         "checkpoint .zip from `bee-sitl train`, or a flow law: bee-law[:NAME,K=V] or a law "
@@ -293,6 +399,22 @@ class EvalConfig:
         "episodes per tunnel (default: 32, or 2 per generated tunnel)", parse=int, minimum=1))
     wind: tuple[float, float] = field(default=STILL_AIR, metadata=option(**WIND_OPTION))
     gust: float = field(default=0.0, metadata=option(**GUST_OPTION))
+    latency: tuple[float, ...] = field(default=(), metadata=option(
+        "actions applied this late, ms (bee_sitl/sensing.py); several, comma-separated "
+        "(0,50,100,150): one row each, on the same episodes", parse=parse_latencies,
+        metavar="MS[,MS...]"))
+    latency_jitter: float = field(default=0.0, metadata=option(
+        "each action's latency varies by up to this, ms, either way", parse=_parse_jitter,
+        metavar="MS"))
+    observation_age: float = field(default=0.0, metadata=option(
+        "the frame the policy sees was rendered this long before, ms", parse=_parse_age,
+        metavar="MS"))
+    drop: float = field(default=0.0, metadata=option(
+        "probability that a frame is lost (the policy sees the last one again)",
+        parse=_parse_drop, metavar="P"))
+    flow_noise: float = field(default=0.0, metadata=option(
+        "noise on the flow: the image estimator's fitted error times this (1: as measured, "
+        "bee_sitl/camera/noise.py)", parse=_parse_flow_noise, metavar="SCALE"))
     spawn: str = field(default="test", metadata=option("spawn regions",
                                                        choices=("test", "train")))
     seed: int = field(default=0, metadata=option("seeds the episodes"))
@@ -328,51 +450,106 @@ def eval_plan(cfg: EvalConfig, policy: str) -> tuple[Actor, tuple[str, ...], int
     return actor, names, episodes, kwargs, wind
 
 
+def sensing_rows(cfg: EvalConfig) -> list[tuple[float | None, dict[str, Any] | None]]:
+    """(latency, sensing options) of each row cfg asks for: one per ``--latency`` value, the
+    other conditions in every row; without ``--latency`` one row of the other conditions, or
+    ``[(None, None)]`` when there are none (eval exactly as without sensing)."""
+    other = {"jitter_ms": cfg.latency_jitter, "observation_age_ms": cfg.observation_age,
+             "drop": cfg.drop, "flow_noise": cfg.flow_noise}
+    if not cfg.latency:
+        plain = Sensing(**other)
+        return [(None, plain.to_dict() if plain.active else None)]
+    return [(float(ms), Sensing(latency_ms=ms, **other).to_dict()) for ms in cfg.latency]
+
+
+def describe_sensing(sensing: dict[str, Any] | None, skip: Sequence[str] = ()) -> str:
+    """The non-zero conditions of a sensing dict, for a caption: 'drop 0.1, flow noise 1'."""
+    names = {"latency_ms": ("latency", " ms"), "jitter_ms": ("latency jitter", " ms"),
+             "observation_age_ms": ("observation age", " ms"), "drop": ("drop", ""),
+             "flow_noise": ("flow noise", "")}
+    return ", ".join(f"{names[k][0]} {v:g}{names[k][1]}" for k, v in (sensing or {}).items()
+                     if k not in skip and v)
+
+
 def evaluate_checkpoint(cfg: EvalConfig) -> tuple[dict[str, Any], list[Episode]]:
-    """Run cfg.episodes per tunnel with a progress bar; write the results if cfg.out."""
+    """Run cfg.episodes per tunnel with a progress bar; write the results if cfg.out.
+
+    With ``cfg.latency`` the result has ``rows`` (latency_ms, sensing, summary), one per
+    delay, all on the same episodes, in place of ``summary``; the episodes are returned row
+    after row."""
     from bee_sitl.progress import bar
 
     policy, spawn, seed = cfg.policy, cfg.spawn, cfg.seed
     actor, names, episodes, kwargs, wind = eval_plan(cfg, policy)
-    jobs = cfg.jobs or min(os.cpu_count() or 1, math.ceil(episodes * len(names) / BATCH))
-    with backend(cfg.ray, cfg.jobs), bar(episodes * len(names), "eval", "ep", leave=False) as b:
-        if jobs > 1 or cfg.ray is not None:
-            eps = run_parallel(str(policy), names, episodes, seed, kwargs, spawn, jobs,
-                               on_shard=b.update, ray=cfg.ray)
+    rows = sensing_rows(cfg)
+    per_row = episodes * len(names)
+    jobs = cfg.jobs or min(os.cpu_count() or 1, len(rows) * math.ceil(per_row / BATCH))
+    with backend(cfg.ray, cfg.jobs), bar(per_row * len(rows), "eval", "ep", leave=False) as b:
+        if jobs > 1 or cfg.ray is not None:  # every row's shards in one pool
+            calls = [c for _, sensing in rows for c in shard_calls(
+                str(policy), kwargs, names, episodes, seed, spawn, sensing)]
+            parts = run_shards(calls, jobs, cfg.ray, lambda i, part: b.update(len(part)))
+            n = len(calls) // len(rows)
+            runs = [gather(parts[r * n:(r + 1) * n]) for r in range(len(rows))]
         else:
-            eps = run_episodes(actor, names, episodes, seed=seed,
-                               env_kwargs=kwargs, spawn=spawn, on_episode=lambda e: b.update())
-    if cfg.generated:  # one row for the set; each tunnel's success rate beside it
-        per = summarise(eps)
-        summary = summarise([replace(e, tunnel="generated") for e in eps])
-        extra = {"generated_tunnels": {Path(n).stem: per[n]["success_rate"] for n in names}}
+            runner = EpisodeRunner(kwargs)
+            runs = [runner.run(actor, names, episodes, seed, spawn,
+                               on_episode=lambda e: b.update(), sensing=sensing)
+                    for _, sensing in rows]
+
+    def summaries(eps: list[Episode]) -> dict[str, Any]:
+        if cfg.generated:  # one row for the set; each tunnel's success rate beside it
+            per = summarise(eps)
+            return {"summary": summarise([replace(e, tunnel="generated") for e in eps]),
+                    "generated_tunnels": {Path(n).stem: per[n]["success_rate"] for n in names}}
+        return {"summary": summarise(eps)}
+
+    result: dict[str, Any] = {
+        "policy": str(policy), "spawn": spawn, "seed": seed, "episodes_per_tunnel": episodes,
+        "flow_source": CameraConfig.coerce(kwargs["camera"]).source,
+        "wind": (wind or Wind()).to_dict()}
+    if cfg.latency:
+        result["rows"] = [{"latency_ms": ms, "sensing": sensing, **summaries(eps)}
+                          for (ms, sensing), eps in zip(rows, runs, strict=True)]
+        eps = [e for run in runs for e in run]
+        latency = [ms for (ms, _), run in zip(rows, runs, strict=True) for _ in run]
     else:
-        summary, extra = summarise(eps), {}
-    result = {"policy": str(policy), "spawn": spawn, "seed": seed, "episodes_per_tunnel": episodes,
-              "flow_source": CameraConfig.coerce(kwargs["camera"]).source,
-              "wind": (wind or Wind()).to_dict(), "summary": summary, **extra}
+        if rows[0][1] is not None:
+            result["sensing"] = rows[0][1]
+        result.update(summaries(runs[0]))
+        eps, latency = runs[0], None
     if cfg.out:
-        write_eval(Path(cfg.out), result, eps)
+        write_eval(Path(cfg.out), result, eps, latency)
     return result, eps
 
 
-def write_eval(out: Path, result: dict[str, Any], eps: list[Episode]) -> None:
-    """eval.json, trajectories.npz and one trajectory figure per tunnel, in ``out``."""
+def write_eval(out: Path, result: dict[str, Any], eps: list[Episode],
+               latency: Sequence[float | None] | None = None) -> None:
+    """eval.json, trajectories.npz and one trajectory figure per tunnel, in ``out``.
+
+    ``latency``: each episode's row (``--latency``): the npz gets a ``latency_ms`` array
+    beside ``outcomes`` and ``tunnels``, and the figures are one per tunnel and latency
+    (``trajectories_NAME_50ms.png``)."""
     from bee_sitl.viz import plots
 
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "eval.json", result)
+    rows = list(latency) if latency is not None else [None] * len(eps)
+    extra = {"latency_ms": np.array(rows, float)} if latency is not None else {}
     np.savez_compressed(
         out / "trajectories.npz",
         **{f"{Path(e.tunnel).stem}_{i:03d}": e.trajectory for i, e in enumerate(eps)},
         outcomes=np.array([e.outcome for e in eps]),
-        tunnels=np.array([Path(e.tunnel).stem for e in eps]))
-    for name in dict.fromkeys(e.tunnel for e in eps):  # a name, or a generated tunnel's path
-        mine = [e for e in eps if e.tunnel == name]
+        tunnels=np.array([Path(e.tunnel).stem for e in eps]), **extra)
+    # a name, or a generated tunnel's path; with latency rows, each row's own
+    for name, ms in dict.fromkeys(zip((e.tunnel for e in eps), rows, strict=True)):
+        mine = [e for e, r in zip(eps, rows, strict=True) if e.tunnel == name and r == ms]
         s = summarise(mine)[name]
         tunnel = tunnels.load(name)
+        at, tag = ("", "") if ms is None else (f" at {ms_label(ms)} latency", f"_{ms:g}ms")
         fig = plots.trajectories_figure(
             tunnel, [(e.trajectory, e.outcome) for e in mine],
-            f"{tunnel.name}: {len(mine)} test episodes, {100 * s['success_rate']:.0f}% success")
-        plots.save(fig, out / f"trajectories_{tunnel.name}.png")
+            f"{tunnel.name}: {len(mine)} test episodes{at}, "
+            f"{100 * s['success_rate']:.0f}% success")
+        plots.save(fig, out / f"trajectories_{tunnel.name}{tag}.png")
 

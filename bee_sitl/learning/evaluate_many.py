@@ -6,6 +6,8 @@ The episodes of all checkpoints are cut into the shards a single evaluation runs
 consecutive episodes of one checkpoint, batched in one ``EpisodeRunner``), and the shards go
 to one pool of processes, or with ``--ray`` to Ray tasks: many checkpoints keep every core
 busy, and each checkpoint's episodes are bit for bit those of its own ``bee-sitl eval``.
+With ``--latency 0,50,...`` each checkpoint runs once per delay (the same episodes), and the
+rows and the CSV get a ``latency_ms`` column after the checkpoint.
 """
 
 from __future__ import annotations
@@ -18,13 +20,24 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bee_sitl.learning.evaluate import EvalConfig, eval_plan, run_shards, shards, summarise
+from bee_sitl.learning.evaluate import (
+    EvalConfig,
+    eval_plan,
+    gather,
+    ms_label,
+    run_shards,
+    sensing_rows,
+    shard_calls,
+    summarise,
+)
 from bee_sitl.learning.jobs import backend
 
-__all__ = ["FIELDS", "evaluate_many", "expand_policies", "is_many", "table", "write_csv"]
+__all__ = ["FIELDS", "LATENCY_FIELDS", "evaluate_many", "expand_policies", "is_many", "table",
+           "write_csv"]
 
 FIELDS = ["checkpoint", "tunnel", "episodes", "success_rate", "crash_rate",
           "out_of_bounds_rate", "timeout_rate", "mean_progress", "mean_time_to_goal"]
+LATENCY_FIELDS = [FIELDS[0], "latency_ms", *FIELDS[1:]]  # with --latency: a row per delay
 
 
 def expand_policies(text: str) -> list[str]:
@@ -58,35 +71,41 @@ def is_many(cfg: EvalConfig) -> bool:
 
 
 def evaluate_many(cfg: EvalConfig) -> list[dict[str, Any]]:
-    """The rows (``FIELDS``) of every checkpoint of cfg.policy on its tunnels, with a progress
-    bar; written to cfg.csv if given."""
+    """The rows (``FIELDS``, or ``LATENCY_FIELDS`` with cfg.latency: one per delay too) of
+    every checkpoint of cfg.policy on its tunnels, with a progress bar; written to cfg.csv if
+    given."""
     from bee_sitl.progress import bar
 
     if cfg.out:
         raise ValueError("--out writes one checkpoint's figures; for many, give --csv")
     policies = expand_policies(cfg.policy)
-    calls, plans = [], []
+    conditions = sensing_rows(cfg)
+    calls: list[tuple] = []
+    owner: list[int] = []  # the plan of each call
+    plans = []  # (policy, latency, tunnels, episodes)
     for policy in policies:  # each checked (metadata, network) before any episode
         _, names, episodes, kwargs, _ = eval_plan(cfg, policy)
-        plans.append((policy, names, episodes))
-        calls += [(policy, kwargs, list(names), episodes, cfg.seed, cfg.spawn, s)
-                  for s in shards(len(names) * episodes)]
-    owner = [c[0] for c in calls]
-    done: dict[str, list[Any]] = {p: [] for p in policies}
+        for ms, sensing in conditions:
+            mine = shard_calls(policy, kwargs, names, episodes, cfg.seed, cfg.spawn, sensing)
+            owner += [len(plans)] * len(mine)
+            calls += mine
+            plans.append((policy, ms, names, episodes))
+    done: list[list[Any]] = [[] for _ in plans]
     jobs = cfg.jobs or min(os.cpu_count() or 1, len(calls))
-    with backend(cfg.ray, cfg.jobs), bar(sum(len(n) * e for _, n, e in plans), "eval", "ep",
+    with backend(cfg.ray, cfg.jobs), bar(sum(len(n) * e for _, _, n, e in plans), "eval", "ep",
                                 leave=False) as b:
         def progress(i: int, part: list[Any]) -> None:
-            done[owner[i]] += part
+            done[owner[i]].append(part)
             b.update(len(part))
 
         run_shards(calls, jobs, cfg.ray, progress)
     rows = []
-    for policy, names, _ in plans:
-        summary = summarise([ep for _, ep in sorted(done[policy], key=lambda d: d[0])])
+    for (policy, ms, names, _), parts in zip(plans, done, strict=True):
+        summary = summarise(gather(parts))
         for name in names:
             s = summary[name]
-            rows.append({"checkpoint": policy, "tunnel": Path(name).stem,
+            latency = {} if ms is None else {"latency_ms": ms}
+            rows.append({"checkpoint": policy, **latency, "tunnel": Path(name).stem,
                          **{k: s[k] for k in FIELDS[2:]}})
     if cfg.csv:
         write_csv(Path(cfg.csv), rows)
@@ -94,10 +113,12 @@ def evaluate_many(cfg: EvalConfig) -> list[dict[str, Any]]:
 
 
 def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> Path:
-    """The rows as CSV (rates to 4 places; no time to goal without a success: empty)."""
+    """The rows as CSV (rates to 4 places; no time to goal without a success: empty); with a
+    ``latency_ms`` column when the rows have one."""
     path.parent.mkdir(parents=True, exist_ok=True)
+    fields = LATENCY_FIELDS if rows and "latency_ms" in rows[0] else FIELDS
     with path.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=FIELDS)
+        w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if math.isnan(v) else round(v, 4)) if isinstance(v, float)
@@ -106,14 +127,18 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> Path:
 
 
 def table(rows: Sequence[dict[str, Any]]) -> str:
-    """One line per (checkpoint, tunnel): outcome rates and mean progress."""
+    """One line per (checkpoint, tunnel), or per (checkpoint, latency, tunnel): outcome rates
+    and mean progress."""
     width = max([10, *(len(r["checkpoint"]) for r in rows)])
-    head = f"{'checkpoint':<{width}}  {'tunnel':<10}{'n':>4}  {'success':>8}{'crash':>7}" \
-           f"{'oob':>6}{'timeout':>8}{'prog m':>7}"
+    latency = bool(rows) and "latency_ms" in rows[0]
+    lat_head = f"{'latency':<9}" if latency else ""
+    head = f"{'checkpoint':<{width}}  {lat_head}{'tunnel':<10}{'n':>4}  {'success':>8}" \
+           f"{'crash':>7}{'oob':>6}{'timeout':>8}{'prog m':>7}"
     lines = [head, "-" * len(head)]
     for r in rows:
         pct = {k: f"{100 * r[k]:.0f}%" for k in FIELDS[3:7]}
-        lines.append(f"{r['checkpoint']:<{width}}  {r['tunnel']:<10}{r['episodes']:>4}  "
+        lat = f"{ms_label(r['latency_ms']):<9}" if latency else ""
+        lines.append(f"{r['checkpoint']:<{width}}  {lat}{r['tunnel']:<10}{r['episodes']:>4}  "
                      f"{pct['success_rate']:>8}{pct['crash_rate']:>7}"
                      f"{pct['out_of_bounds_rate']:>6}{pct['timeout_rate']:>8}"
                      f"{r['mean_progress']:>7.2f}")
