@@ -34,7 +34,10 @@ def _range(value: Any, name: str, lo: float, hi: float = math.inf) -> Range:
         if not (lo <= a <= b <= hi):
             raise ValueError(f"sensing {name} [{a:g}, {b:g}]: need {lo:g} <= lo <= hi <= {hi:g}")
         return (a, b) if a != b else a
-    v = float(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"sensing {name} {value!r}: a number or a [lo, hi] pair") from None
     if not (lo <= v <= hi) or math.isnan(v):
         raise ValueError(f"sensing {name} {v:g}: must be within [{lo:g}, {hi:g}]")
     return v
@@ -54,6 +57,9 @@ class Sensing:
         for f, hi in (("latency_ms", 2000.0), ("observation_age_ms", 2000.0), ("drop", 0.95),
                       ("flow_noise", 10.0)):
             object.__setattr__(self, f, _range(getattr(self, f), f, 0.0, hi))
+        if isinstance(self.jitter_ms, (list, tuple)):  # drawn per action already, not per episode
+            raise ValueError(f"sensing jitter_ms {self.jitter_ms!r}: one number of ms (each "
+                             "action draws its own jitter within it)")
         object.__setattr__(self, "jitter_ms", float(_range(self.jitter_ms, "jitter_ms", 0.0,
                                                             1000.0)))
 
@@ -69,6 +75,8 @@ class Sensing:
     def coerce(cls, value: Sensing | dict | None) -> Sensing:
         if isinstance(value, Sensing):
             return value
+        if value is not None and not isinstance(value, dict):
+            raise ValueError(f"sensing {value!r}: a Sensing or a dict of its options")
         value = dict(value or {})
         unknown = set(value) - {f.name for f in fields(cls)}
         if unknown:
@@ -164,4 +172,8 @@ def parse_sensing_ms(text: str, flag: str) -> Range:
         parts = []
     if len(parts) not in (1, 2):
         raise ValueError(f"{flag} {text!r}: milliseconds, e.g. 100, or LO:HI drawn per episode")
-    return _range(parts[0] if len(parts) == 1 else tuple(parts), flag, 0.0, 2000.0)
+    try:
+        return _range(parts[0] if len(parts) == 1 else tuple(parts), "ms", 0.0, 2000.0)
+    except ValueError:
+        raise ValueError(f"{flag} {text!r}: milliseconds within [0, 2000], or LO:HI with "
+                         "LO <= HI") from None

@@ -220,15 +220,17 @@ def test_a_range_is_drawn_per_episode_within_bounds_and_again_for_the_same_seed(
     ({"drop": 2}, "drop"), ({"latency_ms": -1}, "latency_ms"),
     ({"latency_ms": [100, 50]}, "latency_ms"), ({"flow_noise": 11}, "flow_noise"),
     ({"latency": 1}, "latency"),
-    pytest.param({"jitter_ms": [1, 2]}, "jitter_ms", marks=pytest.mark.xfail(
-        raises=TypeError, strict=True,
-        reason="bee_sitl/sensing.py: a jitter_ms pair passes _range, then float() of the "
-               "tuple raises TypeError (a traceback) instead of a ValueError naming it"))])
+    ({"jitter_ms": [1, 2]}, "jitter_ms"), ({"drop": "x"}, "drop")])
 def test_bad_values_fail_naming_the_option(options: dict, name: str) -> None:
     with pytest.raises(ValueError, match=rf"\b{name}\b"):
         Sensing.coerce(options)
     with pytest.raises(ValueError, match=rf"\b{name}\b"):
         make_env(sensing=options)
+
+
+def test_sensing_that_is_not_a_dict_fails_in_one_line() -> None:
+    with pytest.raises(ValueError, match="sensing 5"):
+        Sensing.coerce(5)  # type: ignore[arg-type]
 
 
 def test_a_bad_reset_option_fails_too() -> None:

@@ -56,9 +56,9 @@ def test_the_flags_build_the_envs_sensing() -> None:
     (["--drop", "2"], "--drop '2': a probability within [0, 0.95]"),
     (["--drop", "0.5:0.1"], "--drop '0.5:0.1': a probability within [0, 0.95], or LO:HI"),
     (["--latency", "fast"], "--latency 'fast': milliseconds, e.g. 100, or LO:HI"),
-    (["--latency", "3000"], "--latency 3000: must be within [0, 2000]"),
+    (["--latency", "3000"], "--latency '3000': milliseconds within [0, 2000]"),
     (["--latency-jitter", "-1"], "--latency-jitter '-1': milliseconds within [0, 1000]"),
-    (["--observation-age", "nan"], "--observation-age nan: must be within [0, 2000]"),
+    (["--observation-age", "nan"], "--observation-age 'nan': milliseconds within [0, 2000]"),
     (["--flow-noise", "11"], "--flow-noise '11': a scale within [0, 10]"),
 ])
 def test_bad_values_give_one_clear_line(capsys, argv: list[str], says: str) -> None:

@@ -95,7 +95,19 @@ def sim_command(v: Vehicle, args: Any, meta: dict[str, Any], links: list[str],
             "--sysid", str(v.sysid), "--wind", ",".join(f"{x:.9g}" for x in args.wind),
             "--gust", f"{args.gust:.9g}", "--quiet",
             *(["--stats", str(stats)] if stats else []), *timing(args),
-            *camera_args(meta["env"]["camera"])]
+            *camera_args(meta["env"]["camera"]), *sensing_args(args)]
+
+
+def sensing_args(args: Any) -> list[str]:
+    """The launch's latency, frame age, drops and flow noise as the sim's flags (only those
+    set: a flight without them runs the sim's plain path)."""
+    out = []
+    for name in ("latency", "latency_jitter", "observation_age", "drop", "flow_noise"):
+        v = getattr(args, name, 0.0)
+        if v != 0.0:
+            text = ":".join(f"{x:.9g}" for x in v) if isinstance(v, tuple) else f"{v:.9g}"
+            out += [f"--{name.replace('_', '-')}", text]
+    return out
 
 
 def sim_args(v: Vehicle, args: Any, endpoint: str, meta: dict[str, Any],

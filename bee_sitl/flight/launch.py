@@ -13,14 +13,14 @@ import signal
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
-from bee_sitl.flight.config import DEFAULT_HOME, parse_home
+from bee_sitl.flight.config import DEFAULT_HOME, SimConfig, parse_home
 from bee_sitl.flight.fleet import (
     PY,
     Vehicle,
@@ -32,6 +32,11 @@ from bee_sitl.flight.fleet import (
 )
 from bee_sitl.flight.procs import Children, free_port
 from bee_sitl.frames import DEFAULT_VEHICLE, VEHICLE_OPTION, ZENOH_CONFIG_OPTION, parse_endpoint
+from bee_sitl.sensing import Range
+
+# the sim's sensing options, passed on to it as they are (one definition: SimConfig's)
+SENSING_FIELDS = ("latency", "latency_jitter", "observation_age", "drop", "flow_noise")
+_SIM = {f.name: f for f in fields(SimConfig) if f.name in SENSING_FIELDS}
 
 __all__ = ["Children", "LaunchConfig", "free_port", "main", "run"]  # free_port: tests' too
 
@@ -75,6 +80,11 @@ class LaunchConfig:
         parse=int, minimum=1))
     wind: tuple[float, float] = field(default=STILL_AIR, metadata=option(**WIND_OPTION))
     gust: float = field(default=0.0, metadata=option(**GUST_OPTION))
+    latency: Range = field(default=0.0, metadata=_SIM["latency"].metadata)
+    latency_jitter: float = field(default=0.0, metadata=_SIM["latency_jitter"].metadata)
+    observation_age: Range = field(default=0.0, metadata=_SIM["observation_age"].metadata)
+    drop: Range = field(default=0.0, metadata=_SIM["drop"].metadata)
+    flow_noise: Range = field(default=0.0, metadata=_SIM["flow_noise"].metadata)
     out: str = field(default="figures", metadata=option("folder for the trajectory figure"))
     zenoh_config: str | None = field(default=None, metadata=option(**ZENOH_CONFIG_OPTION))
     zenoh_config_fly: str | None = field(default=None, metadata=option(**{
