@@ -41,7 +41,7 @@ def measure(policies: Sequence[tuple[str, Path]], latencies: Sequence[float], ep
             flow_source: str | None, jobs: int) -> list[dict[str, Any]]:
     """One row (``CSV_FIELDS``) per agent and latency: ``bee-sitl eval --latency``'s rows of
     every agent in one pool, summed over tunnels 1-6."""
-    from bee_sitl.learning.evaluate import EvalConfig
+    from bee_sitl.learning.eval_command import EvalConfig
     from bee_sitl.learning.evaluate_many import evaluate_many
 
     cfg = EvalConfig(policy=",".join(str(p) for _, p in policies), tunnel=",".join(TUNNELS),
@@ -147,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from bee_sitl.learning.checkpoint import AGENT_SETS, shipped_agents
-    from bee_sitl.learning.evaluate import parse_latencies
+    from bee_sitl.learning.eval_command import parse_latencies
 
     try:
         latencies = parse_latencies(args.latency)

@@ -187,7 +187,7 @@ def test_a_field_checkpoint_loads_in_eval_fly_and_sitl(flight: dict,
     from bee_sitl.flight.fleet import Vehicle, sim_command
     from bee_sitl.flight.launch import LaunchConfig
     from bee_sitl.learning.actors import load_actor
-    from bee_sitl.learning.evaluate import EvalConfig, eval_plan
+    from bee_sitl.learning.eval_command import EvalConfig, eval_plan
     from bee_sitl.task import FrameStack, Task
 
     ckpt = str(flight["agents"]["two"])

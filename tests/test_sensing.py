@@ -243,7 +243,7 @@ def test_a_bad_reset_option_fails_too() -> None:
 
 
 def test_eval_latency_parses_delays_and_refuses_nonsense_in_one_line(capsys) -> None:
-    from bee_sitl.learning.evaluate import parse_latencies
+    from bee_sitl.learning.eval_command import parse_latencies
 
     assert parse_latencies("0,50,100,150") == (0.0, 50.0, 100.0, 150.0)
     assert parse_latencies("25") == (25.0,)
@@ -261,7 +261,7 @@ def test_eval_latency_parses_delays_and_refuses_nonsense_in_one_line(capsys) -> 
 def test_eval_latency_runs_a_row_per_delay_on_the_same_episodes(tmp_path: Path,
                                                                  capsys) -> None:
     from bee_sitl.learning.checkpoint import shipped_agents
-    from bee_sitl.learning.evaluate import EvalConfig, evaluate_checkpoint
+    from bee_sitl.learning.eval_command import EvalConfig, evaluate_checkpoint
 
     agent = str(shipped_agents("paper")[0])
     out = tmp_path / "eval"

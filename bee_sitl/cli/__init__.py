@@ -36,13 +36,13 @@ def _train(cfg: Any) -> None:
 
 
 def _eval(cfg: Any) -> None:
-    from bee_sitl.learning.evaluate import (
+    from bee_sitl.learning.eval_command import (
         describe_sensing,
         evaluate_checkpoint,
         latency_table,
         sensing_rows,
-        table,
     )
+    from bee_sitl.learning.evaluate import table
     from bee_sitl.learning.evaluate_many import evaluate_many, is_many
 
     # the conditions every row shares, said once above the table (none: nothing printed)
@@ -136,7 +136,7 @@ COMMANDS: dict[str, Command] = {
                      "bee_sitl.learning.sweep:SweepConfig",
                      _module_run("bee_sitl.learning.sweep")),
     "eval": Command("deterministic test episodes of a checkpoint",
-                    "bee_sitl.learning.evaluate:EvalConfig", _eval),
+                    "bee_sitl.learning.eval_command:EvalConfig", _eval),
     "plot": Command("success rate vs epoch of a training run (paper Fig. 4c/d)",
                     "bee_sitl.learning.curves:PlotConfig", _plot),
     "sim": Command("world, JSBSim airframe, autopilot (MAVLink), camera (Zenoh)",

@@ -20,16 +20,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bee_sitl.learning.evaluate import (
-    EvalConfig,
-    eval_plan,
-    gather,
-    ms_label,
-    run_shards,
-    sensing_rows,
-    shard_calls,
-    summarise,
-)
+from bee_sitl.learning.eval_command import EvalConfig, eval_plan, ms_label, sensing_rows
+from bee_sitl.learning.evaluate import gather, run_shards, shard_calls, summarise
 from bee_sitl.learning.jobs import backend
 
 __all__ = ["FIELDS", "LATENCY_FIELDS", "evaluate_many", "expand_policies", "is_many", "table",
