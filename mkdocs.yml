@@ -79,6 +79,7 @@ nav:
   - Flow from pictures:
       - Flow from pictures: image-flow.md
       - A camera node for a real vehicle: flow-node.md
+  - "Agents for a real vehicle: latency, noise": field.md
   - Recording and Foxglove: recording.md
   - Scale:
       - Ray: cluster.md
