@@ -17,12 +17,20 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
 
 Range = float | tuple[float, float]
+
+# each option's upper limit (all start at 0): the one definition, Sensing's and its flags'
+LIMITS = {"latency_ms": 2000.0, "jitter_ms": 1000.0, "observation_age_ms": 2000.0, "drop": 0.95,
+          "flow_noise": 10.0}
+RANGED = ("latency_ms", "observation_age_ms", "drop", "flow_noise")  # jitter: one number
+UNITS = {"latency_ms": "milliseconds", "jitter_ms": "milliseconds",
+         "observation_age_ms": "milliseconds", "drop": "a probability", "flow_noise": "a scale"}
 
 
 def _range(value: Any, name: str, lo: float, hi: float = math.inf) -> Range:
@@ -54,14 +62,13 @@ class Sensing:
     flow_noise: Range = 0.0  # scale of the estimator's fitted error (1: as measured)
 
     def __post_init__(self) -> None:
-        for f, hi in (("latency_ms", 2000.0), ("observation_age_ms", 2000.0), ("drop", 0.95),
-                      ("flow_noise", 10.0)):
-            object.__setattr__(self, f, _range(getattr(self, f), f, 0.0, hi))
+        for f in RANGED:
+            object.__setattr__(self, f, _range(getattr(self, f), f, 0.0, LIMITS[f]))
         if isinstance(self.jitter_ms, (list, tuple)):  # drawn per action already, not per episode
             raise ValueError(f"sensing jitter_ms {self.jitter_ms!r}: one number of ms (each "
                              "action draws its own jitter within it)")
         object.__setattr__(self, "jitter_ms", float(_range(self.jitter_ms, "jitter_ms", 0.0,
-                                                            1000.0)))
+                                                            LIMITS["jitter_ms"])))
 
     @property
     def active(self) -> bool:
@@ -164,16 +171,34 @@ class SensingEpisode:
         return self._model.apply(frame, self.rng, self.noise)
 
 
-def parse_sensing_ms(text: str, flag: str) -> Range:
-    """'100' or '0:150' (a range drawn per episode), milliseconds; one clear line otherwise."""
-    try:
-        parts = [float(p) for p in text.split(":")]
-    except ValueError:
-        parts = []
+def takes(field: str, ranges: bool = False) -> str:
+    """What a flag for ``field`` takes, for its error: 'a probability within [0, 0.95]' (with
+    ``ranges``, where the field has them: ', or LO:HI with LO <= HI')."""
+    ranged = ", or LO:HI with LO <= HI" if ranges and field in RANGED else ""
+    return f"{UNITS[field]} within [0, {LIMITS[field]:g}]{ranged}"
+
+
+def sensing_value(text: str, field: str, ranges: bool = False) -> Range:
+    """``text`` ('0.1', or with ``ranges`` 'LO:HI') as ``Sensing`` takes it for ``field``,
+    checked by ``Sensing`` itself (``LIMITS``); ValueError otherwise, for the caller to name
+    its flag (``flag_parser``)."""
+    parts = text.split(":") if ranges and field in RANGED else [text]
     if len(parts) not in (1, 2):
-        raise ValueError(f"{flag} {text!r}: milliseconds, e.g. 100, or LO:HI drawn per episode")
-    try:
-        return _range(parts[0] if len(parts) == 1 else tuple(parts), "ms", 0.0, 2000.0)
-    except ValueError:
-        raise ValueError(f"{flag} {text!r}: milliseconds within [0, 2000], or LO:HI with "
-                         "LO <= HI") from None
+        raise ValueError(f"{text!r}: one number or LO:HI")
+    values = [float(p) for p in parts]  # ValueError on a non-number
+    value = values[0] if len(values) == 1 else (values[0], values[1])
+    return getattr(Sensing(**{field: value}), field)
+
+
+def flag_parser(field: str, flag: str, ranges: bool = False) -> Callable[[str], Range]:
+    """The command-line parser of ``flag``, ``Sensing``'s ``field``: a number (with
+    ``ranges``, or LO:HI drawn per episode, where the field has them), within ``Sensing``'s
+    limits; otherwise one clear line naming the flag, the text and what it takes."""
+    def parse(text: str) -> Range:
+        try:
+            return sensing_value(text, field, ranges)
+        except ValueError:
+            raise ValueError(f"{flag} {text!r}: {takes(field, ranges)}") from None
+
+    parse.__name__ = flag.lstrip("-").replace("-", "_")
+    return parse

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -16,17 +17,11 @@ from bee_sitl.learning.checkpoint import load_model, shipped_agents
 from bee_sitl.recording.writer import Recorder
 
 
-def record_flight(path: Path, steps: int, size: tuple[int, int] = (80, 60)) -> Path:
-    """A recording as the sim + fly would write it, of an in-process flight of agent 0."""
-
-    agent = model_actor(load_model(shipped_agents()[0]))
-
-    def act(o: np.ndarray) -> np.ndarray:  # the agents only see 80x60; elsewhere hover
-        return agent(o) if o.shape[-2:] == (60, 80) else np.zeros((len(o), 2), np.float32)
-
-    env = BeeTunnelEnv(tunnels="basic", spawn="test", camera={"width": size[0],
-                                                              "height": size[1]})
-    obs, _ = env.reset(seed=2)
+def write_recording(path: Path, env: BeeTunnelEnv, seed: int, steps: int,
+                    act: Callable[[int, np.ndarray], np.ndarray]) -> Path:
+    """A recording as the sim + fly would write it: ``env`` reset with ``seed`` and flown
+    ``steps`` steps, each frame (flow, state) answered by the command ``act(k, obs)``."""
+    obs, _ = env.reset(seed=seed)
     rec = Recorder(path)
     for k in range(steps):
         s = env.quad.state
@@ -35,12 +30,25 @@ def record_flight(path: Path, steps: int, size: tuple[int, int] = (80, 60)) -> P
         rec.write("bee/1/state", encode_json({
             "seq": k, "t": s.t, "tunnel": "basic", "position": s.position.tolist(),
             "velocity": s.velocity.tolist(), "euler": s.euler.tolist()}), None)
-        a = act(obs[None])[0]
+        a = act(k, obs)
         rec.write("bee/1/command", encode_json({"seq": k, "t": s.t, "action": a.tolist()}),
                   None)
         obs, *_ = env.step(a)
     rec.close()
     return path
+
+
+def record_flight(path: Path, steps: int, size: tuple[int, int] = (80, 60)) -> Path:
+    """A recording as the sim + fly would write it, of an in-process flight of agent 0."""
+
+    agent = model_actor(load_model(shipped_agents()[0]))
+
+    def act(k: int, o: np.ndarray) -> np.ndarray:  # the agents only see 80x60; elsewhere hover
+        return agent(o[None])[0] if o.shape[-2:] == (60, 80) else np.zeros(2, np.float32)
+
+    env = BeeTunnelEnv(tunnels="basic", spawn="test", camera={"width": size[0],
+                                                              "height": size[1]})
+    return write_recording(path, env, 2, steps, act)
 
 
 def test_mismatched_checkpoint_is_a_clear_error(tmp_path: Path,

@@ -12,15 +12,14 @@ from typing import Any
 
 import numpy as np
 import pytest
+from test_analyse import write_recording
 
 from bee_sitl.attention.agents import analyse_agents, stacked_inputs
 from bee_sitl.attention.engine import attention_map, explain, mean_action
 from bee_sitl.cli import main
 from bee_sitl.env import BeeTunnelEnv
-from bee_sitl.frames import FlowFrame, encode_json
 from bee_sitl.learning.checkpoint import load_model, load_policy, read_meta, write_meta
 from bee_sitl.recording.reader import read
-from bee_sitl.recording.writer import Recorder
 from bee_sitl.sensing import Sensing
 
 W, H = 16, 12
@@ -56,21 +55,8 @@ def record(path: Path, steps: int) -> Path:
     """A recording as sim + fly write it: a 16x12 flight accelerating forward and drifting
     left (so the flow changes from frame to frame), every frame answered by a command."""
     env = BeeTunnelEnv(tunnels="basic", spawn="test", camera={"width": W, "height": H})
-    obs, _ = env.reset(seed=1)
-    rec = Recorder(path)
-    for k in range(steps):
-        s = env.quad.state
-        payload, att = FlowFrame(k, s.t, s.position, s.velocity, s.euler, obs).encode()
-        rec.write("bee/1/flow", payload, att)
-        rec.write("bee/1/state", encode_json({
-            "seq": k, "t": s.t, "tunnel": "basic", "position": s.position.tolist(),
-            "velocity": s.velocity.tolist(), "euler": s.euler.tolist()}), None)
-        a = np.array([1.0, 0.5 if k % 4 < 2 else -0.5], np.float32)
-        rec.write("bee/1/command", encode_json({"seq": k, "t": s.t, "action": a.tolist()}),
-                  None)
-        obs, *_ = env.step(a)
-    rec.close()
-    return path
+    return write_recording(path, env, 1, steps, lambda k, obs: np.array(
+        [1.0, 0.5 if k % 4 < 2 else -0.5], np.float32))
 
 
 @pytest.fixture(scope="module")

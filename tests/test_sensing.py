@@ -247,15 +247,41 @@ def test_eval_latency_parses_delays_and_refuses_nonsense_in_one_line(capsys) -> 
 
     assert parse_latencies("0,50,100,150") == (0.0, 50.0, 100.0, 150.0)
     assert parse_latencies("25") == (25.0,)
-    for bad, why in [("0,abc", "'abc': not a number"), ("0,-5", "'-5': must be within"),
-                     ("5000", "must be within"), ("0,,50", "'': not a number"),
+    within = "milliseconds within [0, 2000]"  # Sensing's limit (bee_sitl.sensing.LIMITS)
+    for bad, why in [("0,abc", f"'abc': {within}"), ("0,-5", f"'-5': {within}"),
+                     ("5000", within), ("0,,50", f"an empty item: {within}"),
                      ("50,50", "50 ms given twice")]:
-        with pytest.raises(ValueError, match="^" + re.escape(f"--latency {bad}: {why}")):
+        with pytest.raises(ValueError, match="^" + re.escape(f"--latency {bad!r}: {why}")):
             parse_latencies(bad)
-    for argv, line in [(["--latency", "0,abc"], "--latency 0,abc: 'abc': not a number"),
-                       (["--latency", "-50"], "--latency -50: must be within [0, 2000]"),
-                       (["--drop", "2"], "--drop 2: must be within [0, 0.95]")]:
+    for argv, line in [(["--latency", "0,abc"], f"--latency '0,abc': 'abc': {within}"),
+                       (["--latency", "-50"], f"--latency '-50': {within}"),
+                       (["--drop", "2"], "--drop '2': a probability within [0, 0.95]"),
+                       (["--drop", "0:0.5"], "--drop '0:0.5': a probability within [0, 0.95]"),
+                       (["--flow-noise", "x"], "--flow-noise 'x': a scale within [0, 10]"),
+                       (["--latency-jitter", "1001"],
+                        "--latency-jitter '1001': milliseconds within [0, 1000]")]:
         assert line in one_line_error(capsys, ["eval", "--policy", "x.zip", *argv])
+
+
+def test_the_flags_take_sensings_own_limits() -> None:
+    """sim's and eval's sensing flags parse through bee_sitl.sensing: Sensing's LIMITS."""
+    from bee_sitl.flight import config as sim
+    from bee_sitl.learning import eval_command as ev
+    from bee_sitl.sensing import LIMITS
+
+    flags = {"latency_ms": (sim.parse_latency, ev.parse_latencies),
+             "jitter_ms": (sim.parse_jitter, ev._parse_jitter),
+             "observation_age_ms": (sim.parse_age, ev._parse_age),
+             "drop": (sim.parse_drop, ev._parse_drop),
+             "flow_noise": (sim.parse_flow_noise, ev._parse_flow_noise)}
+    assert set(flags) == set(LIMITS)
+    for name, hi in LIMITS.items():
+        with pytest.raises(ValueError, match=rf"\b{name}\b"):
+            Sensing(**{name: hi * 1.01})
+        for parse in flags[name]:
+            assert parse(f"{hi:g}") in (hi, (hi,))
+            with pytest.raises(ValueError, match=re.escape(f"within [0, {hi:g}]")):
+                parse(f"{hi * 1.01:g}")
 
 
 def test_eval_latency_runs_a_row_per_delay_on_the_same_episodes(tmp_path: Path,

@@ -55,7 +55,7 @@ def test_the_flags_build_the_envs_sensing() -> None:
 @pytest.mark.parametrize(("argv", "says"), [
     (["--drop", "2"], "--drop '2': a probability within [0, 0.95]"),
     (["--drop", "0.5:0.1"], "--drop '0.5:0.1': a probability within [0, 0.95], or LO:HI"),
-    (["--latency", "fast"], "--latency 'fast': milliseconds, e.g. 100, or LO:HI"),
+    (["--latency", "fast"], "--latency 'fast': milliseconds within [0, 2000], or LO:HI"),
     (["--latency", "3000"], "--latency '3000': milliseconds within [0, 2000]"),
     (["--latency-jitter", "-1"], "--latency-jitter '-1': milliseconds within [0, 1000]"),
     (["--observation-age", "nan"], "--observation-age 'nan': milliseconds within [0, 2000]"),

@@ -11,7 +11,7 @@ publishers' shared options (``--vehicle``, ``--zenoh-listen``) stay alike.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -28,7 +28,7 @@ from bee_sitl.frames import (
     ZENOH_CONFIG_OPTION,
     ZENOH_MODE_OPTION,
 )
-from bee_sitl.sensing import Range, Sensing, SensingEpisode, parse_sensing_ms
+from bee_sitl.sensing import Range, Sensing, SensingEpisode, flag_parser
 from bee_sitl.task import Task
 from vehicle import DEFAULT_AIRFRAME, Wind
 from vehicle.autopilot import DEFAULT_HOME, DEFAULT_URL
@@ -59,44 +59,13 @@ def parse_sysid(text: str) -> int:
     return value
 
 
-def _share(flag: str, hi: float, meaning: str) -> Callable[[str], Range]:
-    """A parser for a ``Sensing`` share or scale: a number, or LO:HI drawn per flight, within
-    [0, hi]; one clear line otherwise (the flag, the text, what it takes)."""
-    def parse(text: str) -> Range:
-        try:
-            parts = [float(v) for v in text.split(":")]
-        except ValueError:
-            parts = []
-        if len(parts) not in (1, 2) or not all(0.0 <= v <= hi for v in parts) \
-                or parts[0] > parts[-1]:
-            raise ValueError(f"{flag} {text!r}: {meaning} within [0, {hi:g}], or LO:HI drawn "
-                             "per flight")
-        return parts[0] if len(parts) == 1 else (parts[0], parts[1])
-
-    parse.__name__ = flag.lstrip("-").replace("-", "_")
-    return parse
-
-
-def parse_jitter(text: str) -> float:
-    """``--latency-jitter``: milliseconds within [0, 1000] (one value: each action draws its
-    own jitter); one clear line otherwise."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 <= value <= 1000.0:
-        raise ValueError(f"--latency-jitter {text!r}: milliseconds within [0, 1000], e.g. 10")
-    return value
-
-
-def parse_latency(text: str) -> Range:
-    """``--latency``: milliseconds, or LO:HI drawn per flight."""
-    return parse_sensing_ms(text, "--latency")
-
-
-def parse_age(text: str) -> Range:
-    """``--observation-age``: milliseconds, or LO:HI drawn per flight."""
-    return parse_sensing_ms(text, "--observation-age")
+# the sensing flags: Sensing's own parsers and limits (bee_sitl/sensing.py), LO:HI drawn per
+# flight where the option has ranges (all but --latency-jitter: each setpoint draws its own)
+parse_latency = flag_parser("latency_ms", "--latency", ranges=True)
+parse_jitter = flag_parser("jitter_ms", "--latency-jitter")
+parse_age = flag_parser("observation_age_ms", "--observation-age", ranges=True)
+parse_drop = flag_parser("drop", "--drop", ranges=True)
+parse_flow_noise = flag_parser("flow_noise", "--flow-noise", ranges=True)
 
 
 @dataclass
@@ -215,10 +184,10 @@ class SimConfig:
         parse=parse_age, metavar="MS"))
     drop: Range = field(default=0.0, metadata=option(
         "probability that a frame is lost: the last one goes out again (LO:HI: drawn per "
-        "flight)", parse=_share("--drop", 0.95, "a probability"), metavar="P"))
+        "flight)", parse=parse_drop, metavar="P"))
     flow_noise: Range = field(default=0.0, metadata=option(
         "scale of the flow estimator's fitted error on the frames (1: as measured; LO:HI: "
-        "drawn per flight)", parse=_share("--flow-noise", 10.0, "a scale"), metavar="SCALE"))
+        "drawn per flight)", parse=parse_flow_noise, metavar="SCALE"))
 
 
 def check_calibration(path: str) -> str:

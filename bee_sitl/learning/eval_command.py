@@ -33,7 +33,7 @@ from bee_sitl.learning.evaluate import (
     table_cells,
 )
 from bee_sitl.learning.jobs import backend
-from bee_sitl.sensing import Sensing
+from bee_sitl.sensing import Sensing, flag_parser, sensing_value, takes
 from vehicle import Wind
 
 
@@ -60,61 +60,29 @@ def ms_label(ms: float) -> str:
 
 
 def parse_latencies(text: str) -> tuple[float, ...]:
-    """``--latency 0,50,100``: the delays (ms) of eval's rows, each once; one clear line on
-    anything else."""
+    """``--latency 0,50,100``: the delays (ms) of eval's rows, each once, each within
+    ``Sensing``'s limits (bee_sitl/sensing.py); one clear line on anything else."""
     items = [t.strip() for t in text.split(",")]
-    shown = text or "''"
     values: list[float] = []
     for item in items:
         try:
-            values.append(_checked(item, "latency_ms"))
-        except ValueError as exc:
-            which = f"{item!r}: " if len(items) > 1 else ""
-            raise ValueError(f"--latency {shown}: {which}{exc} (delays in ms, comma-separated, "
-                             "e.g. 0,50,100,150)") from None
+            values.append(float(sensing_value(item, "latency_ms")))
+        except ValueError:
+            which = ("" if len(items) == 1 else "an empty item: " if not item
+                     else f"{item!r}: ")
+            raise ValueError(f"--latency {text!r}: {which}{takes('latency_ms')} (delays, "
+                             "comma-separated, e.g. 0,50,100,150)") from None
     twice = sorted({v for v in values if values.count(v) > 1})
     if twice:
-        raise ValueError(f"--latency {text}: {ms_label(twice[0])} given twice (one row each)")
+        raise ValueError(f"--latency {text!r}: {ms_label(twice[0])} given twice (one row each)")
     return tuple(values)
 
 
-def _checked(text: str, field: str) -> float:
-    """``text`` as a number ``Sensing`` takes for ``field``; else ValueError with the reason
-    alone (``Sensing``'s own bounds), for the caller to name its option."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise ValueError("not a number") from None
-    try:
-        Sensing(**{field: value})
-    except ValueError as exc:
-        raise ValueError(str(exc).rpartition(": ")[2]) from None
-    return value
-
-
-def _sensing_value(text: str, flag: str, field: str, unit: str) -> float:
-    """``_checked``, its reason in one line naming ``flag`` and the unit."""
-    try:
-        return _checked(text, field)
-    except ValueError as exc:
-        raise ValueError(f"{flag} {text}: {exc} ({unit})") from None
-
-
-def _parse_jitter(text: str) -> float:
-    return _sensing_value(text, "--latency-jitter", "jitter_ms", "ms")
-
-
-def _parse_age(text: str) -> float:
-    return _sensing_value(text, "--observation-age", "observation_age_ms", "ms")
-
-
-def _parse_drop(text: str) -> float:
-    return _sensing_value(text, "--drop", "drop", "a probability")
-
-
-def _parse_flow_noise(text: str) -> float:
-    return _sensing_value(text, "--flow-noise", "flow_noise",
-                          "a scale of the measured estimator error, 1: as measured")
+# the other sensing flags: one value each (the same in every row), Sensing's own parsers
+_parse_jitter = flag_parser("jitter_ms", "--latency-jitter")
+_parse_age = flag_parser("observation_age_ms", "--observation-age")
+_parse_drop = flag_parser("drop", "--drop")
+_parse_flow_noise = flag_parser("flow_noise", "--flow-noise")
 
 
 @dataclass
