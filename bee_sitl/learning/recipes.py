@@ -114,6 +114,7 @@ RECIPES["image"] = replace(RECIPES["robust"], name="image", epochs=60, validate_
 RECIPES["field"] = replace(
     RECIPES["robust"], name="field", epochs=FIELD_EPOCHS, frame_stack=2, validate_every=30,
     validate_from=FIELD_EPOCHS // 2,
-    sensing={"latency_ms": [0.0, 150.0], "jitter_ms": 10.0, "drop": [0.0, 0.1],
+    sensing={"latency_ms": [0.0, 200.0], "jitter_ms": 10.0, "drop": [0.0, 0.1],
              "flow_noise": [0.0, 1.0]},
-    task={"clearance_cost": 0.05, "clearance_margin": 0.4}, validation_latency=(100.0,))
+    task={"crash_reward": -3.0, "clearance_cost": 0.1, "clearance_margin": 0.5},
+    validation_latency=(100.0,))
