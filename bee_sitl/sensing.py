@@ -105,8 +105,6 @@ class Sensing:
             period=period_ticks, tick_hz=tick_hz)
 
 
-NONE = Sensing()
-
 
 class SensingEpisode:
     """One episode's latency, age, drop rate and noise, and the queues they need.

@@ -68,6 +68,10 @@ parse_drop = flag_parser("drop", "--drop", ranges=True)
 parse_flow_noise = flag_parser("flow_noise", "--flow-noise", ranges=True)
 
 
+# SimConfig's sensing fields (bee_sitl.sensing), which the launcher passes on as they are
+SENSING_FIELDS = ("latency", "latency_jitter", "observation_age", "drop", "flow_noise")
+
+
 @dataclass
 class SimConfig:
     """``bee-sitl sim``: the world process; every default here is the command's default."""

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from bee_sitl.flight.config import SENSING_FIELDS
 from bee_sitl.flight.procs import Children, camera_args, free_port, free_ports
 
 PY = [sys.executable, "-m", "bee_sitl.cli"]
@@ -102,7 +103,7 @@ def sensing_args(args: Any) -> list[str]:
     """The launch's latency, frame age, drops and flow noise as the sim's flags (only those
     set: a flight without them runs the sim's plain path)."""
     out = []
-    for name in ("latency", "latency_jitter", "observation_age", "drop", "flow_noise"):
+    for name in SENSING_FIELDS:
         v = getattr(args, name, 0.0)
         if v != 0.0:
             text = ":".join(f"{x:.9g}" for x in v) if isinstance(v, tuple) else f"{v:.9g}"

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from bee_sitl.config import GUST_OPTION, STILL_AIR, WIND_OPTION, option
-from bee_sitl.flight.config import DEFAULT_HOME, SimConfig, parse_home
+from bee_sitl.flight.config import DEFAULT_HOME, SENSING_FIELDS, SimConfig, parse_home
 from bee_sitl.flight.fleet import (
     PY,
     Vehicle,
@@ -35,7 +35,6 @@ from bee_sitl.frames import DEFAULT_VEHICLE, VEHICLE_OPTION, ZENOH_CONFIG_OPTION
 from bee_sitl.sensing import Range
 
 # the sim's sensing options, passed on to it as they are (one definition: SimConfig's)
-SENSING_FIELDS = ("latency", "latency_jitter", "observation_age", "drop", "flow_noise")
 _SIM = {f.name: f for f in fields(SimConfig) if f.name in SENSING_FIELDS}
 
 __all__ = ["Children", "LaunchConfig", "free_port", "main", "run"]  # free_port: tests' too

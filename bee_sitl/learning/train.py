@@ -231,24 +231,25 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
             seed = VALIDATION_SEED + agent
             eps = runner.run(act, names, r.validation_episodes, seed=seed, spawn="train")
             gen = runner.run(act, [str(p) for p in val_pool], 1, seed=seed, spawn="train")
-            windy = [runner.run(act, names, r.validation_episodes, seed=seed + 1000 * (i + 1),
+            harder = [runner.run(act, names, r.validation_episodes, seed=seed + 1000 * (i + 1),
                                 spawn="train", wind=Wind(east=w))
                      for i, w in enumerate(r.validation_wind)]
-            windy += [runner.run(act, names, r.validation_episodes, seed=seed + 1000 * (i + 11),
+            harder += [runner.run(act, names, r.validation_episodes, seed=seed + 1000 * (i + 11),
                                  spawn="train", sensing={"latency_ms": ms})
-                      for i, ms in enumerate(r.validation_latency)]  # counted as the wind is
-            summary = summarise(eps + gen + [e for w_eps in windy for e in w_eps])
+                      for i, ms in enumerate(r.validation_latency)]
+            summary = summarise(eps + gen + [e for h_eps in harder for e in h_eps])
             a = summary["all"]
             # The worst of: the worst training tunnel in still air, the generated tunnels, the
-            # worst training tunnel in each crosswind. An epoch that fails one is not the best.
-            still = summarise(eps)  # summary's per-tunnel rows would mix in the windy ones
+            # worst training tunnel in each crosswind and at each latency. An epoch that fails
+            # one is not the best.
+            still = summarise(eps)  # summary's per-tunnel rows would mix in the harder ones
             cells = [still[n]["success_rate"] for n in names]
             worst = [min(cells)]
             if gen:
                 cells.append(summarise(gen)["all"]["success_rate"])
                 worst.append(cells[-1])
-            for w_eps in windy:
-                by = summarise(w_eps)
+            for h_eps in harder:
+                by = summarise(h_eps)
                 cells.append(by["all"]["success_rate"])
                 worst.append(min(by[n]["success_rate"] for n in names))
             score = [min(worst), a["success_rate"], a["mean_progress"]]
@@ -265,7 +266,7 @@ def train_agent(cfg: TrainConfig, agent: int, queue: Any = None) -> Path:
                      round(validate_s, 3)]
                     + [round(a[k], 4) for k in EVAL_FIELDS[6:]] + [round(v, 4) for v in cells])
             meta["validation"] = {"score": score, "summary": a, "seed": seed,
-                                  "episodes": len(eps) + len(gen) + sum(map(len, windy))}
+                                  "episodes": len(eps) + len(gen) + sum(map(len, harder))}
             if best_score is None or score >= best_score:
                 best_score = score
                 model.save(str(best))
