@@ -29,38 +29,31 @@ if str(ROOT) not in sys.path:  # run by path from anywhere, like the other bench
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 TUNNELS = ("basic", "three", "narrow", "four", "wide", "baffles")
-# (column, what it flies, target): the conditions of the field targets, in the table's order
+# (column, the eval options it flies with, target): the conditions of the field targets, in
+# the table's order; each is what `bee-sitl eval` flies for those options (``eval_plan``)
 CONDITIONS: list[tuple[str, dict[str, Any], float]] = [
     ("still", {}, 0.95),  # target on every tunnel, not the mean
     ("benchmark", {"generated": True}, 0.92),
     ("latency 100 ms", {"sensing": {"latency_ms": 100.0}}, 0.90),
     ("latency 150 ms", {"sensing": {"latency_ms": 150.0}}, 0.80),
-    ("crosswind 1 m/s", {"wind": 1.0}, 0.90),
+    ("crosswind 1 m/s", {"wind": (0.0, 1.0)}, 0.90),
     ("image flow", {"flow_source": "image"}, 0.85),
 ]
 
 
 def evaluate(policy: str, episodes: int, generated: int, jobs: int) -> dict[str, Any]:
     """Every condition for one checkpoint: success over all its episodes, per tunnel too."""
-    import tunnels
-    from bee_sitl.camera import CameraConfig
-    from bee_sitl.learning.actors import load_actor
-    from bee_sitl.learning.checkpoint import env_kwargs
+    from bee_sitl.config import STILL_AIR
+    from bee_sitl.learning.eval_command import EvalConfig, eval_plan
     from bee_sitl.learning.evaluate import run_parallel, summarise
-    from vehicle import Wind
 
-    base = env_kwargs(load_actor(policy).meta)
     out: dict[str, Any] = {}
     for name, cond, _ in CONDITIONS:
-        kw = dict(base)
-        names: tuple[str, ...] = TUNNELS
-        n = episodes
-        if cond.get("generated"):
-            names, n = tuple(str(p) for p in tunnels.benchmark(generated)), 2
-        if "wind" in cond:
-            kw["wind"] = Wind(east=cond["wind"])
-        if "flow_source" in cond:
-            kw["camera"] = CameraConfig.coerce(kw["camera"]).with_source(cond["flow_source"])
+        cfg = EvalConfig(policy=policy, tunnel=None if cond.get("generated") else ",".join(TUNNELS),
+                         generated=generated if cond.get("generated") else None,
+                         episodes=None if cond.get("generated") else episodes,
+                         wind=cond.get("wind", STILL_AIR), flow_source=cond.get("flow_source"))
+        _, names, n, kw, _ = eval_plan(cfg, policy)
         t0 = time.perf_counter()
         eps = run_parallel(policy, names, n, seed=0, env_kwargs=kw, spawn="test", jobs=jobs,
                            sensing=cond.get("sensing"))
